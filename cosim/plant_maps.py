@@ -8,7 +8,7 @@ few VGT positions and engine speeds (default 1200 and 1500 rpm), and writes
 * ``plant_maps_<speed>rpm.png``: contour maps (rows: torque, NOx, P_man, BSFC;
   columns: VGT positions),
 * ``soi_sweeps.csv`` / ``soi_sweeps.md`` / ``soi_sweeps.png`` (skip with ``--no-sweeps``):
-  SOI sweeps (-20..+8 CAD aTDC) at VGT 90 % open for FQ 25/40/55/70 mg at 1200/1500/2000 rpm
+  SOI sweeps (-20..+8 CAD aTDC, the validity range design/plant.md states) at VGT 90 % open for FQ 25/40/55/70 mg at 1200/1500/2000 rpm
   (:func:`soi_sweep`): the SOI of maximum brake torque (MBT), the CA50 there, and the torque
   at SOI -14 and 0 against the MBT torque; the figure plots torque vs SOI and vs CA50,
 * ``plant_maps_provenance.json``: command, git commit, grid, parameters.

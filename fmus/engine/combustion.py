@@ -20,7 +20,25 @@ One call of :func:`combustion_cycle` evaluates one engine cycle of one
        eta_ig = kappa (1 - r_c^(1-gamma(lambda))) eta_comb(lambda) x_b(EVO) f_phase(CA50),
        gamma(lambda) = gamma0 - gamma_lam/lambda          (fuel-air cycle trend [HEY 5.5]),
        eta_comb = 0.99 (1 - exp(-(lambda/lam_comb)^3))     (oxygen-limited burn at low lambda),
-       f_phase = max(f_min, 1 - k_phase (CA50 - CA50_opt)^2).
+       f_phase = max(f_min, 1 - k_phase q(|CA50 - CA50_opt|)),
+       q(d) = d^2 for d <= w,  w (2 d - w) beyond   (w = ca50_quad_halfwidth_deg).
+
+   Phasing (issue 15): a direct-injection diesel gives its maximum brake torque (MBT) with
+   CA50 about 6-9 CAD aTDC. The optimum lies after TDC because wall heat transfer (larger
+   with the burn near TDC) and friction (rising with peak pressure) both delay it from TDC
+   (Beccari, Beccari & Pipitone 2010, "An analytical approach for the evaluation of the
+   optimal combustion phase in spark ignition engines", ASME J. Eng. Gas Turbines Power
+   132(3) 032802; Pipitone 2008, "A comparison between combustion phase indicators for
+   optimal spark timing", J. Eng. Gas Turbines Power 130(5) 052808; Heywood 1988 ch. 9-10).
+   Here the heat-transfer part sits in f_phase, whose optimum CA50_opt (5 CAD aTDC) is that
+   of the *gross* indicated work; the friction part is the Chen-Flynn p_max term below
+   (FMEP falls as the phasing is retarded), which moves the brake optimum 1.5-3 CAD later,
+   most at light load where the gross work is small. The result, from
+   ``cosim.plant_maps.soi_sweep`` (VGT 90 % open): MBT CA50 6.6-7.8 CAD aTDC over
+   1200-2000 rpm and 25-70 mg. The linear continuation beyond w keeps a curvature at the
+   optimum large enough for that (a pure parabola that fits dT/dSOI of late phasing, the
+   paper ARX's -3.2 N*m/CAD, is so flat that the friction term pushed the MBT CA50 to
+   10-11 CAD aTDC) while holding the slope of the late side.
 
 5. Pressure trace (for p_cyl_max and the NO zone): single zone with constant
    gamma, closed form ``p V^g = p0 V0^g + (g-1) sum V^(g-1) dQ`` on a 1-CAD grid.
@@ -119,6 +137,15 @@ def eta_comb(lam: float, lam_comb: float) -> float:
     return 0.99 * (1.0 - math.exp(-((lam / lam_comb) ** 3)))
 
 
+def phasing_factor(cp: CombustionParams, ca50_deg: float) -> float:
+    """Phasing factor of the gross indicated efficiency: quadratic in the CA50 distance from
+    ``ca50_opt_deg`` within ``ca50_quad_halfwidth_deg``, continued linearly (same slope) beyond."""
+    d = abs(ca50_deg - cp.ca50_opt_deg)
+    w = cp.ca50_quad_halfwidth_deg
+    q = d * d if d <= w else w * (2.0 * d - w)
+    return max(cp.f_phase_min, 1.0 - cp.k_phase * q)
+
+
 def fmep_bar(cp: CombustionParams, p_max_bar: float, s_p_m_s: float) -> float:
     """Chen & Flynn (1965) friction mean effective pressure [bar]."""
     return (
@@ -188,7 +215,7 @@ def combustion_cycle(
     gamma_l = cp.gamma0 - cp.gamma_lam / lam
     eta_otto = 1.0 - grid.r_c ** (1.0 - gamma_l)
     e_c = eta_comb(lam, cp.lam_comb)
-    f_phase = max(cp.f_phase_min, 1.0 - cp.k_phase * (ca50 - cp.ca50_opt_deg) ** 2)
+    f_phase = phasing_factor(cp, ca50)
     eta_ig = cp.kappa_ig * eta_otto * e_c * xb_end * f_phase
     w_ig = eta_ig * q_fuel
     imep_g_bar = w_ig / grid.v_d_cyl * 1e-5

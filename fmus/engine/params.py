@@ -19,6 +19,18 @@ Sources named in the fields:
 * [CSV] cosim/data/engine_nox_production.csv (production ECU, ~1500 rpm).
 * [FIT] fitted in cosim/plant_calibration.py against [CSV] and the targets of
   design/plant.md (see that script's table for how close the fit comes).
+* [PHASE] combustion phasing: the brake optimum (maximum brake torque, MBT) of a DI diesel
+  lies at CA50 about 6-9 CAD aTDC (issue 15, design/plant.md "~8"). It lies after TDC because
+  wall heat transfer and friction both delay the optimum of the combustion phase from TDC
+  (Beccari, Beccari & Pipitone 2010, "An analytical approach for the evaluation of the optimal
+  combustion phase in spark ignition engines", ASME J. Eng. Gas Turbines Power 132(3) 032802;
+  the same authors' survey of phase indicators, Pipitone 2008, "A comparison between combustion
+  phase indicators for optimal spark timing", J. Eng. Gas Turbines Power 130(5) 052808, puts the
+  MBT MFB50 near 8-10 CAD aTDC for SI engines); Heywood 1988, ch. 9-10 [HEY], gives the same
+  picture (best torque with half the charge burned shortly after TDC, about 10 CAD for SI, and an
+  optimum injection timing of DI diesels that places the burn centre a few CAD after TDC).
+  No diesel-specific measured value was found in the searched literature; the 6-9 CAD band is
+  the issue's, checked by tests/test_plant_phasing.py.
 * [ASSUMED] a typical value for an engine of this class, not measured.
 """
 
@@ -124,7 +136,7 @@ class AirPathParams:
     )
     # turbine: Stodola ellipse law through the VGT effective area
     a_vgt_max_m2: float = _p(
-        0.000593,
+        0.0006138,
         "m^2 (effective turbine area, VGT fully open)",
         "FIT (WE11 scaled gives 3.0e-4; the fit wants ~2x, a larger stand-in turbine)",
         1e-6,
@@ -134,9 +146,9 @@ class AirPathParams:
         0.4, "- (effective area fraction with vanes closed)", "ASSUMED", 0.01, 1.0
     )
     eta_t_max: float = _p(
-        0.7857,
+        0.8325,
         "- (turbine x mechanical efficiency peak)",
-        "WE11 (eta_tm,max 0.818) reduced, FIT",
+        "FIT (WE11 eta_tm,max 0.818; the fit puts it 2 % above)",
         0.2,
         0.9,
     )
@@ -194,20 +206,33 @@ class CombustionParams:
     beta_min: float = _p(0.02, "- (premixed fraction floor)", "ASSUMED", 0.0, 0.5)
     beta_max: float = _p(0.85, "- (premixed fraction ceiling)", "ASSUMED", 0.1, 1.0)
     # gross indicated efficiency eta_ig = eta_comb(lambda) x_b(EVO) kappa (1 - r_c^(1-gamma(lambda))) f_phase(CA50)
-    kappa_ig: float = _p(0.7754, "- (real/ideal ratio: heat loss, finite burn)", "FIT", 0.3, 1.0)
+    kappa_ig: float = _p(0.8019, "- (real/ideal ratio: heat loss, finite burn)", "FIT", 0.3, 1.0)
     gamma0: float = _p(
         1.35, "- (gamma at lambda -> inf)", "HEY (fuel-air cycle), ASSUMED", 1.2, 1.4
     )
     gamma_lam: float = _p(
         0.06, "- (gamma drop coefficient, gamma = gamma0 - gamma_lam/lambda)", "ASSUMED", 0.0, 0.2
     )
-    ca50_opt_deg: float = _p(8.0, "CAD aTDC", "plant.md (~8 CAD aTDC)", -10.0, 30.0)
+    ca50_opt_deg: float = _p(
+        5.0,
+        "CAD aTDC (CA50 of best gross indicated efficiency; the brake MBT lies 1.5-3 CAD later)",
+        "PHASE (set so the brake MBT CA50 is 6.6-7.8 CAD aTDC over 1200-2000 rpm, 25-70 mg)",
+        -10.0,
+        30.0,
+    )
     k_phase: float = _p(
-        0.0003546,
+        0.0003854,
         "1/CAD^2 (efficiency loss per squared CAD from optimum)",
         "FIT (dT/dSOI)",
         0.0,
         0.01,
+    )
+    ca50_quad_halfwidth_deg: float = _p(
+        13.0,
+        "CAD (phasing loss quadratic within this distance of the optimum, linear beyond)",
+        "PHASE (with k_phase: the curvature at the MBT and the dT/dSOI of late phasing)",
+        0.5,
+        100.0,
     )
     f_phase_min: float = _p(0.2, "- (floor of the phasing factor)", "ASSUMED", 0.0, 1.0)
     lam_comb: float = _p(
@@ -225,7 +250,7 @@ class CombustionParams:
     )
     gamma_ptrace: float = _p(1.33, "- (gamma of the single-zone pressure trace)", "HEY", 1.2, 1.4)
     # Chen-Flynn friction [CF65]
-    fmep_a_bar: float = _p(0.765, "bar", "CF65 form, FIT", 0.0, 5.0)
+    fmep_a_bar: float = _p(0.7943, "bar", "CF65 form, FIT", 0.0, 5.0)
     fmep_b: float = _p(0.005, "- (bar per bar of p_cyl_max)", "CF65 form, HEY typical", 0.0, 0.05)
     fmep_c_bar_s_m: float = _p(0.09, "bar*s/m", "CF65 form, HEY typical", 0.0, 1.0)
     fmep_d_bar_s2_m2: float = _p(
@@ -249,7 +274,7 @@ class NoxParams:
     )
     t_u_ref_K: float = _p(900.0, "K", "reference unburned temperature", 500.0, 1500.0)
     k_tu: float = _p(
-        0.3507, "- (dT_b/dT_u, < 1 by dissociation)", "HEY (adiabatic flame), FIT", 0.0, 1.5
+        0.3481, "- (dT_b/dT_u, < 1 by dissociation)", "HEY (adiabatic flame), FIT", 0.0, 1.5
     )
     k_dp: float = _p(
         0.0,
@@ -275,13 +300,13 @@ class NoxParams:
     )
     a_mix_lam: float = _p(0.0, "- (mixing rate exponent on lambda)", "ASSUMED", 0.0, 3.0)
     x_no_eq: float = _p(
-        0.003,
+        0.00301,
         "- (cap on the NO mole fraction a parcel reaches, x/(1+x/x_cap))",
-        "FIT at its lower bound 0.003 (equilibrium NO is of order 0.3-1 %, HEY ch. 11)",
+        "FIT, at its lower bound 0.003 (equilibrium NO is of order 0.3-1 %, HEY ch. 11)",
         1e-4,
         0.05,
     )
-    k_nox: float = _p(0.9233, "- (calibration multiplier)", "FIT", 1e-6, 1e6)
+    k_nox: float = _p(0.9211, "- (calibration multiplier)", "FIT", 1e-6, 1e6)
     tau_sensor_s: float = _p(
         0.45, "s (NOx sensor first-order lag)", "plant.md (0.3-0.6 s)", 0.01, 5.0
     )
