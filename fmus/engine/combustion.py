@@ -58,6 +58,18 @@ One call of :func:`combustion_cycle` evaluates one engine cycle of one
    multiplier ``k_nox`` is calibrated [FIT].
 7. Friction: Chen & Flynn (1965) FMEP = A + B p_max + C S_p + D S_p^2.
 
+   FMEP is about 2.2-2.4 bar at 1500 rpm, above the 1.2-1.6 bar of the literature, and it
+   is not split further (issue 15): the production data fix only the total loss
+   IMEP_g - BMEP, and with this eta_ig that total is 2.2-2.4 bar at 1500 rpm, because the
+   plant's gross indicated efficiency rises towards light load (45-48 % at 10-40 mg against
+   39-40 % at 80-102 mg, through gamma(lambda)). With the total at 1.6 bar (FMEP 1.4 plus
+   0.2 of pumping and auxiliaries) the data's BMEP would need eta_ig 41 % at 25 and 40 mg
+   and 39 % at 80 mg, i.e. a flat eta_ig in load: a change of the lambda and light-load
+   heat-loss terms of eta_ig and a refit, not a relabelling. The VGT cannot supply the
+   difference either: with the fitted turbine the modelled PMEP (p_em - p_im) is 0 to
+   -0.46 bar (p_im > p_em) along the production schedule, i.e. pumping work is gained, not
+   lost.
+
 Everything scalar is Python ``math``; only the crank-angle grid is numpy.
 """
 
