@@ -37,7 +37,7 @@ from controllers_fmu.base import Measurement  # noqa: E402
 from controllers_fmu.imitation import ImitationController, default_weights_path, load_weights  # noqa: E402
 from cosim import imitation as im  # noqa: E402
 
-TARGET_STEP_US = 20.0  #: core step median (issue 6)
+TARGET_STEP_US = 10.0  #: core step median (issue 14; was 20 in issue 6)
 
 
 def _stats(name: str, t_s: np.ndarray) -> None:
