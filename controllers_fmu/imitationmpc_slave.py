@@ -4,7 +4,8 @@
 Inside the FMU the modules it runs are copied under ``imitationmpc_pkg`` (see
 ``cosim/build.py``); the weights
 ``imitation_lstm.safetensors`` (+ ``.json`` provenance) lie in the FMU's
-resources. The LSTM state is carried across cycles, zeroed at initialisation
+resources, beside ``imitation_lstm_full_range`` (trained on the full-range LPV-MPC), chosen by the
+string parameter ``network``. The LSTM state is carried across cycles, zeroed at initialisation
 and on fmi2Reset, and saved/restored with the FMU state. Outputs are clipped to
 the paper's constraint table; a NaN measurement is rejected with a logged reason.
 """
@@ -30,6 +31,19 @@ class ImitationMPC(ControllerShell):
         if not path.exists():
             raise FileNotFoundError(f"network weights {path} are missing from the FMU resources")
         self.setup_controller(ImitationController(path), Measurement)  # corrupt weights raise here
+        self._loaded = path.stem
+        self.add_parameter("network", path.stem, "[-] network weights in the resources: 'imitation_lstm' (the "
+                                                 "1500 rpm LPV-MPC's, default) or 'imitation_lstm_full_range' "
+                                                 "(the full-range LPV-MPC's)")
 
     def on_initialize(self) -> None:
+        if self.network not in ("imitation_lstm", "imitation_lstm_full_range"):
+            raise ValueError(f"parameter network={self.network!r}: choose 'imitation_lstm' or "
+                             "'imitation_lstm_full_range'")
+        if self.network != self._loaded:
+            path = Path(self.resources) / f"{self.network}.safetensors"
+            if not path.exists():
+                raise FileNotFoundError(f"network weights {path} are missing from the FMU resources")
+            self.replace_core(ImitationController(path))
+            self._loaded = self.network
         self._core.reset()

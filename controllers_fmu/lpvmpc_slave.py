@@ -1,6 +1,7 @@
 """LpvMPC.fmu: the LPV-MPC on the SVM-LPV model (paper Sec. 5), a thin shell over
 ``controllers_fmu.mpc``; the model artifact ``svm_lpv_1500rpm.npz/.json`` lies in the FMU's
-resources. Parameters and diagnostics: see ``controllers_fmu/mpc_shell.py``."""
+resources, beside the full-range model ``svm_lpv_full_range`` (speed in the scheduling vector),
+chosen by the string parameter ``model``. Parameters and diagnostics: see ``fmu_common/mpc_shell.py``."""
 
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ class LpvMPC(ControllerShell):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        setup_mpc(self, SvmLpvModel, LpvMpc, "svm_lpv_1500rpm.npz")
+        setup_mpc(self, SvmLpvModel, LpvMpc, "svm_lpv_1500rpm.npz", ("svm_lpv_full_range",))
 
     def on_initialize(self) -> None:
         initialize_mpc(self)

@@ -89,10 +89,13 @@ SPECS: dict[str, FmuSpec] = {
         FmuSpec("LinearMPC", "controllers_fmu/linearmpc_slave.py", "linearmpc_pkg", _MPC,
                 (f"{ART}/arx_1500rpm.npz", f"{ART}/arx_1500rpm.json"), ("numpy", "scipy", "daqp")),
         FmuSpec("LpvMPC", "controllers_fmu/lpvmpc_slave.py", "lpvmpc_pkg", _MPC,
-                (f"{ART}/svm_lpv_1500rpm.npz", f"{ART}/svm_lpv_1500rpm.json"), ("numpy", "scipy", "daqp")),
+                (f"{ART}/svm_lpv_1500rpm.npz", f"{ART}/svm_lpv_1500rpm.json", f"{ART}/svm_lpv_full_range.npz",
+                 f"{ART}/svm_lpv_full_range.json"), ("numpy", "scipy", "daqp")),
         FmuSpec("ImitationMPC", "controllers_fmu/imitationmpc_slave.py", "imitationmpc_pkg",
                 (*SHELL, *_CTRL, "controllers_fmu/imitation/__init__.py", "controllers_fmu/imitation/core.py"),
-                (f"{ART}/imitation_lstm.safetensors", f"{ART}/imitation_lstm.json"), ("numpy", "safetensors")),
+                (f"{ART}/imitation_lstm.safetensors", f"{ART}/imitation_lstm.json",
+                 f"{ART}/imitation_lstm_full_range.safetensors", f"{ART}/imitation_lstm_full_range.json"),
+                ("numpy", "safetensors")),
     ]
 }
 

@@ -24,6 +24,10 @@ from .master import simulate
 from .scenario import FmuRef, Scenario, SignalSpec
 
 ACTUATORS = ("fuel_mg", "soi_deg_atdc", "vgt_pct_open")
+#: The speed trace of the full-range excitation: random holds over the benchmark maps' speed
+#: range, 1000-2500 rpm, joined by ramps (issue 16; the paper excites at 1500 rpm only).
+FULL_RANGE_SPEED: dict[str, Any] = {"kind": "random_ramps", "lo": 1000.0, "hi": 2500.0, "hold_min": 20,
+                                    "hold_max": 150, "ramp_min": 10, "ramp_max": 80}
 
 
 def excitation_scenario(
@@ -35,16 +39,28 @@ def excitation_scenario(
     bounds: dict[str, tuple[float, float]] | None = None,
     plant_parameters: dict[str, Any] | None = None,
     name: str | None = None,
+    speed_signal: dict[str, Any] | None = None,
 ) -> Scenario:
-    """The excitation run as a scenario (plant only; actuators are generated signals)."""
+    """The excitation run as a scenario (plant only; actuators are generated signals).
+
+    ``speed_signal``: a generated speed trace instead of the constant ``speed_rpm``, as signal
+    arguments with their ``kind`` (e.g. :data:`FULL_RANGE_SPEED`: holds joined by ramps).
+    """
     bounds = bounds or {k: CONSTRAINTS[k] for k in ACTUATORS}
-    signals = [SignalSpec("speed_rpm", "constant", ("plant.speed_rpm",), {"value": float(speed_rpm)})]
+    if speed_signal is None:
+        spd = SignalSpec("speed_rpm", "constant", ("plant.speed_rpm",), {"value": float(speed_rpm)})
+    else:
+        args = dict(speed_signal)
+        kind = str(args.pop("kind"))
+        spd = SignalSpec("speed_rpm", kind, ("plant.speed_rpm",), {**args, "seed": seed * 1000 + 99})
+    signals = [spd]
     for i, (var, (lo, hi)) in enumerate(bounds.items()):
         signals.append(SignalSpec(var, "random_steps", (f"plant.{var}",),
                                   {"lo": float(lo), "hi": float(hi), "hold_min": hold_min,
                                    "hold_max": hold_max, "seed": seed * 1000 + i}))
     return Scenario(
-        name=name or f"excitation_{int(speed_rpm)}rpm_seed{seed}",
+        name=name or (f"excitation_{int(speed_rpm)}rpm_seed{seed}" if speed_signal is None
+                      else f"excitation_full_range_seed{seed}"),
         n_cycles=n_cycles, seed=seed,
         fmus=(FmuRef("plant", "EnginePlant", dict(plant_parameters or {})),),
         signals=tuple(signals),
@@ -63,6 +79,7 @@ def to_table(df: pd.DataFrame) -> pd.DataFrame:
 
 def run_excitation(n_cycles: int, seed: int, speed_rpm: float = 1500.0, progress: bool = False,
                    **kw: Any) -> pd.DataFrame:
-    """Excite the plant FMU and return the flat per-cycle table (see the module docstring)."""
+    """Excite the plant FMU and return the flat per-cycle table (see the module docstring);
+    ``kw`` goes to :func:`excitation_scenario` (hold times, bounds, ``speed_signal``)."""
     res = simulate(excitation_scenario(n_cycles, seed, speed_rpm, **kw), progress=progress, raise_on_error=True)
     return to_table(res.data)

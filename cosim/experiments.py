@@ -27,7 +27,7 @@ from .executor import make_executor, run_scenarios
 from .metrics import relative_to_benchmark, summary
 from .paper import PAPER_NRMSE, PAPER_TABLE
 from .plots import six_panel
-from .scenario import closed_loop
+from .scenario import TRANSIENT_SPEED, closed_loop
 
 #: controller label -> FMU name
 CONTROLLERS: dict[str, str] = {
@@ -40,10 +40,22 @@ CONTROLLERS: dict[str, str] = {
 #: Extra runs shown beside the main four: label -> (FMU, parameters). The README argues the
 #: default weights from these rows: the paper's fuel weight taken literally (raw units), and
 #: the alternative of raising the torque weight instead of lowering the fuel weight.
+#: The full-range controllers (issue 16): the LPV-MPC on the SVM-LPV model with speed in its
+#: scheduling vector, and the imitation network trained on that LPV-MPC.
+FULL_RANGE: dict[str, tuple[str, dict[str, Any]]] = {
+    "LPV-MPC (full range)": ("LpvMPC", {"model": "svm_lpv_full_range"}),
+    "Imitative LPV-MPC (full range)": ("ImitationMPC", {"network": "imitation_lstm_full_range"}),
+}
 VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "LPV-MPC, paper w_fuel=0.06": ("LpvMPC", {"w_fuel": 0.06}),
     "LPV-MPC, paper w_fuel=0.06, w_T=1.0": ("LpvMPC", {"w_fuel": 0.06, "w_torque": 1.0}),
+    **FULL_RANGE,
 }
+#: Controllers of the transient speed-and-load table (the C network equals the numpy one).
+TRANSIENT_RUNS: tuple[str, ...] = ("BM", "LMPC", "LPV-MPC", "LPV-MPC (full range)", "Imitative LPV-MPC",
+                                   "Imitative LPV-MPC (full range)")
+TRANSIENT_CYCLES = 3000
+TRANSIENT = "transient"  #: the key of the transient speed-and-load runs
 SPEEDS_RPM: tuple[float, ...] = (1500.0, 1200.0)
 #: The seed of the evaluation torque reference; no identification or training run uses it.
 UNSEEN_SEED = 20221
@@ -78,8 +90,13 @@ def run_comparison(
     progress: bool = True,
     fmu_dir: Path | None = None,
     variants: dict[str, tuple[str, dict[str, Any]]] | None = None,
-) -> dict[float, dict[str, Any]]:
+    transient_cycles: int = 0,
+) -> dict[float | str, dict[str, Any]]:
     """Run every controller at every speed; return {speed: {label: Result}}.
+
+    ``transient_cycles > 0`` adds the transient speed-and-load scenario (key ``"transient"``:
+    :data:`cosim.scenario.TRANSIENT_SPEED` and the same random step torque reference) for the
+    controllers of :data:`TRANSIENT_RUNS`.
 
     FMUs come from ``fmu_dir`` when given (``<name>.fmu``), else the project's
     default build (built from the shipped artifacts if needed)."""
@@ -99,9 +116,16 @@ def run_comparison(
     jobs = [(s, label, closed_loop(paths[fmu], s, n_cycles, seed, plant_parameters=plant_parameters,
                                    controller_parameters=params, name=_slug(label, s), plant=paths["EnginePlant"]))
             for s in speeds for label, (fmu, params) in runs.items()]
+    if transient_cycles > 0:
+        jobs += [(TRANSIENT, label, closed_loop(paths[fmu], TRANSIENT_SPEED, transient_cycles, seed,
+                                                plant_parameters=plant_parameters, controller_parameters=params,
+                                                name=_slug(label, TRANSIENT), plant=paths["EnginePlant"]))
+                 for label, (fmu, params) in runs.items() if label in TRANSIENT_RUNS]
     with make_executor(executor, address, max_workers=min(len(jobs), os.cpu_count() or 1)) as ex:
         results = run_scenarios([j[2] for j in jobs], ex, progress)
-    out: dict[float, dict[str, Any]] = {s: {} for s in speeds}
+    out: dict[float | str, dict[str, Any]] = {s: {} for s in speeds}
+    if transient_cycles > 0:
+        out[TRANSIENT] = {}
     for (s, label, _), res in zip(jobs, results, strict=True):
         if res.error:
             print(f"warning: {label} at {s:.0f} rpm stopped early: {res.error}", file=sys.stderr)
@@ -109,9 +133,9 @@ def run_comparison(
     return out
 
 
-def _slug(label: str, speed: float) -> str:
+def _slug(label: str, speed: float | str) -> str:
     keep = "".join(c if c.isalnum() else "_" for c in label).strip("_")
-    return f"{keep}_{int(speed)}rpm"
+    return f"{keep}_{speed}" if isinstance(speed, str) else f"{keep}_{int(speed)}rpm"
 
 
 def results_table(runs: dict[float, dict[str, Any]]) -> pd.DataFrame:
@@ -124,7 +148,7 @@ def results_table(runs: dict[float, dict[str, Any]]) -> pd.DataFrame:
             rel = relative_to_benchmark(m, bm)
             paper = PAPER_TABLE.get(s, {}).get(label, (np.nan,) * 4)
             rows.append({
-                "speed_rpm": int(s), "controller": label,
+                "speed_rpm": s if isinstance(s, str) else int(s), "controller": label,
                 "NOx_pct": rel["nox_pct"], "paper_NOx_pct": paper[0],
                 "FQ_pct": rel["fq_pct"], "paper_FQ_pct": paper[1],
                 "load_error_pct": rel["load_error_pct"], "paper_load_error_pct": paper[2],
@@ -133,6 +157,8 @@ def results_table(runs: dict[float, dict[str, Any]]) -> pd.DataFrame:
                 "nox_max_exceed_ppm": m.get("nox_max_exceed_ppm"), "mean_nox_ppm": m.get("mean_nox_ppm"),
                 "cum_fuel_mg": m.get("cum_fuel_mg"), "ctrl_step_ms_median": m.get("ctrl_step_ms_median"),
                 "ctrl_step_ms_p99": m.get("ctrl_step_ms_p99"), "fallbacks": m.get("ctrl_fallbacks", 0),
+                "overshoot_at_fq_max_longest": m.get("overshoot_at_fq_max_longest"),
+                "overshoot_at_fq_max_cycles": m.get("overshoot_at_fq_max_cycles"),
                 "cycles": m["cycles"],
             })
     return pd.DataFrame(rows)
@@ -146,13 +172,13 @@ def timing_table(runs: dict[float, dict[str, Any]]) -> pd.DataFrame:
             x = res.data["ctrl.dostep_ms"].to_numpy()
             core = res.data.get("ctrl.solve_time_ms")
             core = core.to_numpy() if core is not None else np.full(1, np.nan)
-            rows.append({"speed_rpm": int(s), "controller": label, "median_ms": float(np.median(x)),
+            rows.append({"speed_rpm": s if isinstance(s, str) else int(s), "controller": label, "median_ms": float(np.median(x)),
                          "p99_ms": float(np.percentile(x, 99)), "mean_ms": float(np.mean(x)),
                          "core_median_ms": float(np.median(core)), "core_p99_ms": float(np.percentile(core, 99)),
                          "core_mean_ms": float(np.mean(core))})
     df = pd.DataFrame(rows)
     for s in runs:
-        sel = df["speed_rpm"] == int(s)
+        sel = df["speed_rpm"] == (s if isinstance(s, str) else int(s))
         lpv = df[sel & (df.controller == "LPV-MPC")]
         if len(lpv):  # every controller's speed-up over the LPV-MPC (ratios of means)
             df.loc[sel, "speedup_vs_lpv_mpc"] = float(lpv.mean_ms.iloc[0]) / df.loc[sel, "mean_ms"]
@@ -212,17 +238,34 @@ def write_outputs(runs: dict[float, dict[str, Any]], out: Path, wall_s: float,
     for s, by in runs.items():
         for label, res in by.items():
             res.write(out / "runs" / _slug(label, s))
-        main = {k: v.data for k, v in by.items() if k in ("BM", "LMPC", "LPV-MPC")}
-        figs.append(six_panel(main, out / f"bm_lmpc_lpvmpc_{int(s)}rpm.png",
-                              f"Linear MPC, LPV-MPC and benchmark at {int(s)} rpm"))
-        if "LPV-MPC" in by and "Imitative LPV-MPC" in by:
-            figs.append(six_panel({k: by[k].data for k in ("LPV-MPC", "Imitative LPV-MPC")},
-                                  out / f"lpvmpc_vs_imitation_{int(s)}rpm.png",
-                                  f"LPV-MPC and imitative LPV-MPC at {int(s)} rpm"))
-    show = table[["speed_rpm", "controller", "NOx_pct", "paper_NOx_pct", "FQ_pct", "paper_FQ_pct",
+        tag = s if isinstance(s, str) else f"{int(s)}rpm"
+        where = "on the transient speed-and-load scenario" if isinstance(s, str) else f"at {int(s)} rpm"
+        main = {k: v.data for k, v in by.items() if k in ("BM", "LMPC", "LPV-MPC", "LPV-MPC (full range)")}
+        figs.append(six_panel(main, out / f"bm_lmpc_lpvmpc_{tag}.png",
+                              f"Linear MPC, LPV-MPC and benchmark {where}"))
+        for expert in ("LPV-MPC", "LPV-MPC (full range)"):
+            net = "Imitative " + expert
+            if expert in by and net in by:
+                suffix = "_full_range" if "full" in expert else ""
+                figs.append(six_panel({k: by[k].data for k in (expert, net)},
+                                      out / f"lpvmpc_vs_imitation{suffix}_{tag}.png", f"{expert} and its imitation {where}"))
+    const = table[table["speed_rpm"] != TRANSIENT]
+    trans = table[table["speed_rpm"] == TRANSIENT]
+    show = const[["speed_rpm", "controller", "NOx_pct", "paper_NOx_pct", "FQ_pct", "paper_FQ_pct",
                   "load_error_pct", "paper_load_error_pct", "time_ms", "paper_time_ms"]]
-    detail = table[["speed_rpm", "controller", "abs_load_error_pct", "mean_nox_ppm", "nox_violations",
-                    "nox_max_exceed_ppm", "fallbacks", "cycles"]]
+    detail = const[["speed_rpm", "controller", "abs_load_error_pct", "mean_nox_ppm", "nox_violations",
+                    "nox_max_exceed_ppm", "fallbacks", "overshoot_at_fq_max_longest", "cycles"]]
+    trans_cols = ["controller", "NOx_pct", "FQ_pct", "load_error_pct", "abs_load_error_pct", "nox_violations",
+                  "overshoot_at_fq_max_longest", "overshoot_at_fq_max_cycles", "fallbacks", "cycles"]
+    transient_md = [] if trans.empty else [
+        "## Transient speed and load (third table; beyond the paper)", "",
+        f"Speed: random holds over {TRANSIENT_SPEED['lo']:.0f}-{TRANSIENT_SPEED['hi']:.0f} rpm "
+        f"({TRANSIENT_SPEED['hold_min']}-{TRANSIENT_SPEED['hold_max']} cycles) joined by ramps of "
+        f"{TRANSIENT_SPEED['ramp_min']}-{TRANSIENT_SPEED['ramp_max']} cycles; the same random step torque "
+        f"reference as above; {int(trans['cycles'].iloc[0])} cycles. Relative to BM as in the first table. "
+        "overshoot_at_fq_max: cycles with FQ at its 80 mg bound and torque more than 1 N·m above the "
+        "reference (longest run; cycles in runs longer than 3).", "",
+        _md_table(trans[trans_cols]), ""]
     report = [
         "# Closed-loop comparison (python -m cosim compare)", "",
         f"Unseen random step torque reference (seed {UNSEEN_SEED}), {next(iter(runs.values()))['BM'].scenario.n_cycles}"
@@ -233,6 +276,7 @@ def write_outputs(runs: dict[float, dict[str, Any]], out: Path, wall_s: float,
         "e = sum|T - T_ref| / sum|T_ref|; time: mean controller doStep wall time per cycle [ms] "
         "(ours: this machine, Python FMUs; the paper: MATLAB on an i7-6700K).", "",
         "## Absolute figures", "", _md_table(detail), "",
+        *transient_md,
         *accuracy_section(artifact_dir),
         "## Controller time per cycle", "",
         "median/p99/mean: the controller FMU's doStep wall time, as the master measures it (includes "
@@ -260,7 +304,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fmu-dir", type=Path, default=None, help="use the FMUs in this folder (default: build/fmus)")
     ap.add_argument("--artifacts", type=Path, default=None,
                     help="artifact folder whose provenance gives the accuracy tables (default: shipped)")
-    ap.add_argument("--no-variants", action="store_true", help="skip the LPV-MPC run with the paper's raw w_fuel")
+    ap.add_argument("--no-variants", action="store_true",
+                    help="skip the LPV-MPC runs with the paper's raw w_fuel and the full-range controllers")
+    ap.add_argument("--transient-cycles", type=int, default=TRANSIENT_CYCLES,
+                    help=f"cycles of the transient speed-and-load run (default {TRANSIENT_CYCLES}; 0: skip it)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     ctrls = available_controllers(args.controllers)
@@ -268,7 +315,7 @@ def main(argv: list[str] | None = None) -> int:
         ctrls = {"BM": "BenchmarkECU", **ctrls}
     runs = run_comparison(tuple(args.speeds), ctrls, args.cycles, args.seed, args.executor, args.address,
                           {"noise_on": True, "seed": args.seed} if args.noise else None, True, args.fmu_dir,
-                          None if args.no_variants else VARIANTS)
+                          None if args.no_variants else VARIANTS, args.transient_cycles)
     table, timing = write_outputs(runs, args.out, time.perf_counter() - t0, args.artifacts)
     pd.set_option("display.width", 200)
     print(table[["speed_rpm", "controller", "NOx_pct", "paper_NOx_pct", "FQ_pct", "paper_FQ_pct",

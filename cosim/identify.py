@@ -41,7 +41,16 @@ import numpy as np
 import pandas as pd
 
 from controllers_fmu.base import INPUT_NAMES, STATE_NAMES
-from controllers_fmu.lpv import ArxModel, LpvProblem, SvmLpvModel, fit_arx, nrmse, simulate
+from controllers_fmu.lpv import (
+    ArxModel,
+    LpvProblem,
+    SvmLpvModel,
+    fit_arx,
+    fit_speed_arx,
+    nrmse,
+    one_step,
+    simulate,
+)
 from fmu_common.signals import CONSTRAINTS
 
 from .paper import PAPER_ARX_A, PAPER_ARX_B, PAPER_NRMSE
@@ -72,21 +81,28 @@ def synthetic_run(n_cycles: int, seed: int, speed_rpm: float = 1500.0) -> pd.Dat
     return df
 
 
-def excite(source: str, n_cycles: int, seed: int, speed_rpm: float, hold: tuple[int, int]) -> pd.DataFrame:
+def excite(source: str, n_cycles: int, seed: int, speed_rpm: float, hold: tuple[int, int],
+           speed_signal: dict[str, Any] | None = None) -> pd.DataFrame:
+    """One excitation run; ``speed_signal`` (fmu source): a speed trace instead of ``speed_rpm``."""
     if source == "synthetic":
+        if speed_signal is not None:
+            raise ValueError("the synthetic source has no speed dependence: use --source fmu for --full-range")
         return synthetic_run(n_cycles, seed, speed_rpm)
     if source == "fmu":
         from .excitation import run_excitation
 
-        return run_excitation(n_cycles, seed, speed_rpm, progress=True, hold_min=hold[0], hold_max=hold[1])
+        return run_excitation(n_cycles, seed, speed_rpm, progress=True, hold_min=hold[0], hold_max=hold[1],
+                              speed_signal=speed_signal)
     raise ValueError(f"unknown source {source!r}")
 
 
-def trajectory(df: pd.DataFrame, warmup: int = 0) -> tuple[np.ndarray, np.ndarray, pd.DataFrame]:
-    """(X (T+1, 3), U (T, 3), rows) with X[k+1] the response to U[k] (X[0] = y of the row before)."""
+def trajectory(df: pd.DataFrame, warmup: int = 0,
+               exogenous: tuple[str, ...] = ()) -> tuple[np.ndarray, np.ndarray, pd.DataFrame]:
+    """(X (T+1, 3), U (T, 3 + len(exogenous)), rows) with X[k+1] the response to U[k] (X[0] = y of
+    the row before); exogenous columns (``speed_rpm``) follow the three inputs (u_ext)."""
     d = df.iloc[warmup:].reset_index(drop=True)
     Y = d[list(STATE_NAMES)].to_numpy(float)
-    U = d[list(INPUT_NAMES)].to_numpy(float)
+    U = d[list(INPUT_NAMES) + list(exogenous)].to_numpy(float)
     return Y, U[1:], d
 
 
@@ -178,6 +194,31 @@ def fig_a_matrix(model: SvmLpvModel, vgt: float, path: Path, n: int = 41) -> Non
     plt.close(fig)
 
 
+def fig_a_matrix_speed(model: SvmLpvModel, soi: float, path: Path, n: int = 41) -> None:
+    """A(p) elements of a speed-scheduled model over FQ x speed at one SOI."""
+    plt = _plt()
+    lo_f, hi_f = CONSTRAINTS["fuel_mg"]
+    lo_n, hi_n = (float(v[0]) for v in model.exogenous_range())
+    F, N = np.meshgrid(np.linspace(lo_f, hi_f, n), np.linspace(lo_n, hi_n, n))
+    U = np.column_stack([F.ravel(), np.full(F.size, soi), np.full(F.size, 85.0), N.ravel()])
+    A, _, _ = model.matrices_batch(model.scheduling_batch(U))
+    fig, axes = plt.subplots(3, 3, figsize=(11, 9))
+    for i in range(3):
+        for j in range(3):
+            ax = axes[i, j]
+            im = ax.pcolormesh(F, N, A[:, i, j].reshape(F.shape), shading="auto", cmap="viridis")
+            fig.colorbar(im, ax=ax)
+            ax.set_title(f"A[{i + 1},{j + 1}]  ({STATE_NAMES[i]} <- {STATE_NAMES[j]})", fontsize=8)
+            if i == 2:
+                ax.set_xlabel("FQ [mg]")
+            if j == 0:
+                ax.set_ylabel("speed [rpm]")
+    fig.suptitle(f"Full-range SVM-LPV A(p) over FQ and speed at SOI {soi:g} CAD aTDC (physical units)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 # --------------------------------------------------------------------------- main
 def _fmt_matrix(M: np.ndarray) -> list[str]:
     return ["[" + " ".join(f"{v: .4g}" for v in row) + "]" for row in M]
@@ -187,6 +228,24 @@ def arx_in_bar(m: ArxModel) -> tuple[np.ndarray, np.ndarray]:
     """ARX A, B with P_man in bar (x' = T x, T = diag(1, 0.01, 1)) for comparison with paper eq. 18."""
     T = np.diag([1.0, 0.01, 1.0])
     return T @ m.A @ np.linalg.inv(T), T @ m.B
+
+
+MODEL_LABELS = {"svm_lpv": "SVM-LPV full range", "arx": "speed-scheduled ARX",
+                "svm_lpv_1500rpm": "SVM-LPV 1500 rpm", "arx_1500rpm": "ARX 1500 rpm"}
+
+
+def speed_nrmse_table(metrics: dict[str, Any]) -> list[str]:
+    """Markdown table: free-run NRMSE per model on the unseen constant-speed runs (and the
+    full-range test trace) of a ``--full-range`` identification, from its metrics.json."""
+    sets = [k for k in next(iter(metrics["models"].values())) if k.startswith("test")]
+    lines = ["| test set | model | torque_Nm | p_man_kPa | nox_ppm |", "|---|---|---|---|---|"]
+    for k in sets:
+        label = "speed trace 1000-2500 rpm" if k == "test" else k[5:].replace("rpm", " rpm")
+        for name, per in metrics["models"].items():
+            fr = per[k]["free_run"]
+            lines.append(f"| {label} | {MODEL_LABELS.get(name, name)} | {fr['torque_Nm']:.2f} | "
+                         f"{fr['p_man_kPa']:.2f} | {fr['nox_ppm']:.2f} |")
+    return lines
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -209,8 +268,14 @@ def build_parser() -> argparse.ArgumentParser:
                     help="Nyström landmarks (0: dense dual over all training samples)")
     ap.add_argument("--no-dense-check", action="store_true",
                     help="skip refitting the dense dual at the best hyperparameters for comparison")
-    ap.add_argument("--p-index", type=int, nargs="+", default=[0, 1],
-                    help="scheduling inputs as indices into u = [FQ, SOI, VGT] (paper: FQ SOI)")
+    ap.add_argument("--p-index", type=int, nargs="+", default=None,
+                    help="scheduling inputs as indices into u = [FQ, SOI, VGT] (paper: FQ SOI, the default), "
+                         "or into u_ext = [FQ, SOI, VGT, speed] with --full-range (default 0 1 3)")
+    ap.add_argument("--full-range", action="store_true",
+                    help="excite over 1000-2500 rpm (speed holds and ramps) and identify with speed in the "
+                         "scheduling vector; models svm_lpv_full_range / arx_full_range (speed-scheduled ARX)")
+    ap.add_argument("--eval-speeds", type=float, nargs="+", default=[1200.0, 1500.0, 2000.0, 2400.0],
+                    help="--full-range: constant speeds of the unseen evaluation runs")
     ap.add_argument("--out", default=str(ROOT / "results" / "identify"))
     ap.add_argument("--artifacts", default=None, help="model folder (default controllers_fmu/artifacts)")
     ap.add_argument("--data", default=None, help="reuse a data.csv written by an earlier run (skip excitation)")
@@ -230,10 +295,19 @@ def main(argv: list[str] | None = None) -> int:
     art = Path(a.artifacts) if a.artifacts else (out / "artifacts" if a.quick else DEFAULT_ARTIFACTS)
     from tqdm import tqdm
 
+    from .excitation import FULL_RANGE_SPEED
+
+    exo: tuple[str, ...] = ("speed_rpm",) if a.full_range else ()
+    speed_signal = FULL_RANGE_SPEED if a.full_range else None
+    if a.p_index is None:
+        a.p_index = [0, 1, 3] if a.full_range else [0, 1]
+    if a.full_range and a.train_cycles == 3000 and "--train-cycles" not in argv:
+        a.train_cycles = 6000  # the map needs more data than one speed
     t_all = time.perf_counter()
     timing: dict[str, float] = {}
     provenance = {"command": provenance_command("python -m cosim identify", argv), "seed": a.seed,
-                  "git_commit": git_commit(), "source": a.source, "speed_rpm": a.speed_rpm,
+                  "git_commit": git_commit(), "source": a.source,
+                  "speed_rpm": "1000-2500 (holds and ramps)" if a.full_range else a.speed_rpm,
                   "blas_threads_env": {k: os.environ[k] for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")
                                        if k in os.environ}}
 
@@ -242,15 +316,23 @@ def main(argv: list[str] | None = None) -> int:
     sets = {"train": (a.train_cycles, a.seed), "val": (a.val_cycles, a.seed + 1), "test": (a.test_cycles, a.seed + 2)}
     if a.data:
         data = pd.read_csv(a.data)
+        for k in sorted(set(data["set"]) - set(sets)):
+            sets[k] = (int((data["set"] == k).sum()) - a.warmup, -1)
         runs = {k: data[data["set"] == k].drop(columns="set").reset_index(drop=True) for k in sets}
     else:
         runs = {}
         for k, (n, s) in sets.items():
             log.info("excitation %s: %d cycles, seed %d, %s", k, n, s, a.source)
-            runs[k] = excite(a.source, n + a.warmup, s, a.speed_rpm, tuple(a.hold))
+            runs[k] = excite(a.source, n + a.warmup, s, a.speed_rpm, tuple(a.hold), speed_signal)
+        if a.full_range:
+            for i, n_eval in enumerate(a.eval_speeds):
+                k = f"test_{int(n_eval)}rpm"
+                sets[k] = (a.test_cycles, a.seed + 10 + i)
+                log.info("excitation %s: %d cycles, seed %d", k, a.test_cycles, a.seed + 10 + i)
+                runs[k] = excite(a.source, a.test_cycles + a.warmup, a.seed + 10 + i, n_eval, tuple(a.hold))
         pd.concat([r.assign(set=k) for k, r in runs.items()]).to_csv(out / "data.csv", index=False)
     timing["data_s"] = time.perf_counter() - t0
-    scenario = {"speed_rpm": a.speed_rpm, "source": a.source, "warmup_cycles": a.warmup,
+    scenario = {"speed_rpm": provenance["speed_rpm"], "source": a.source, "exogenous": list(exo), "warmup_cycles": a.warmup,
                 "hold_cycles": list(a.hold), "bounds": {k: list(CONSTRAINTS[k]) for k in INPUT_NAMES},
                 "sets": {k: {"cycles": int(len(runs[k]) - a.warmup), "seed": s} for k, (_, s) in sets.items()},
                 "data_file": repo_relative(a.data or out / "data.csv")}
@@ -258,18 +340,21 @@ def main(argv: list[str] | None = None) -> int:
         from .excitation import excitation_scenario
 
         scenario["master_scenarios"] = {
-            k: excitation_scenario(n + a.warmup, s, a.speed_rpm, hold_min=a.hold[0], hold_max=a.hold[1]).to_dict()
+            k: excitation_scenario(n + a.warmup, s, float(k.split("_")[1][:-3]) if k.startswith("test_") else a.speed_rpm,
+                                   hold_min=a.hold[0], hold_max=a.hold[1],
+                                   speed_signal=None if k.startswith("test_") else speed_signal).to_dict()
             for k, (n, s) in sets.items()}
     (out / "scenario.json").write_text(json.dumps(scenario, indent=2) + "\n")
-    traj = {k: trajectory(r, a.warmup)[:2] for k, r in runs.items()}
+    traj = {k: trajectory(r, a.warmup, exo)[:2] for k, r in runs.items()}
     x, u, xn = pairs(*traj["train"])
     ranges = {"x_min": x.min(0).tolist(), "x_max": x.max(0).tolist(), "u_min": u.min(0).tolist(),
               "u_max": u.max(0).tolist()}
 
     # ---- 2a. ARX
     t0 = time.perf_counter()
-    arx = fit_arx(x, u, xn, meta={"provenance": provenance, "scenario": scenario,
-                                  "states": list(STATE_NAMES), "inputs": list(INPUT_NAMES)})
+    arx_meta = {"provenance": provenance, "scenario": scenario, "states": list(STATE_NAMES),
+                "inputs": list(INPUT_NAMES)}
+    arx = fit_speed_arx(x, u, xn, meta=arx_meta) if a.full_range else fit_arx(x, u, xn, meta=arx_meta)
     timing["arx_fit_s"] = time.perf_counter() - t0
 
     # ---- 2b. SVM-LPV with Bayesian optimisation
@@ -277,7 +362,7 @@ def main(argv: list[str] | None = None) -> int:
 
     t0 = time.perf_counter()
     n_centers = a.centers if a.centers > 0 else None
-    prob = LpvProblem(x, u, xn, p_index=tuple(a.p_index), n_centers=n_centers)
+    prob = LpvProblem(x, u, xn, p_index=tuple(a.p_index), n_centers=n_centers, exogenous=exo)
     timing["svm_prepare_s"] = time.perf_counter() - t0
     bar = tqdm(total=a.trials, desc="Bayesian optimisation", unit="trial")
 
@@ -299,23 +384,28 @@ def main(argv: list[str] | None = None) -> int:
 
     # ---- 3. evaluation
     Xt, Ut = traj["test"]
-    t_test = trajectory(runs["test"], a.warmup)[2]["time_s"].to_numpy()
+    t_test = trajectory(runs["test"], a.warmup, exo)[2]["time_s"].to_numpy()
     sims = {"arx": simulate(arx, Xt[0], Ut), "svm_lpv": simulate(svm, Xt[0], Ut)}
     metrics: dict[str, Any] = {"nrmse_definition": "100 * RMSE / (max - min of the measured signal), per output",
                                "states": list(STATE_NAMES), "models": {}}
-    for name, mdl in (("arx", arx), ("svm_lpv", svm)):
+    models: list[tuple[str, Any]] = [("arx", arx), ("svm_lpv", svm)]
+    if a.full_range:  # the paper-faithful 1500 rpm models beside them, where they are in the artifacts
+        for name, cls, stem in (("arx_1500rpm", ArxModel, "arx_1500rpm"), ("svm_lpv_1500rpm", SvmLpvModel,
+                                                                           "svm_lpv_1500rpm")):
+            if (art / f"{stem}.npz").exists():
+                models.append((name, cls.load(art / stem)))
+    for name, mdl in models:
         per: dict[str, Any] = {}
-        for k in ("train", "val", "test"):
+        for k in sets:
             X, U = traj[k]
             fr = nrmse(X[1:], simulate(mdl, X[0], U)[1:])
-            A, B, c = mdl.matrices_batch(mdl.scheduling_batch(U))
-            os_ = nrmse(X[1:], np.einsum("kij,kj->ki", A, X[:-1]) + np.einsum("kij,kj->ki", B, U) + c)
+            os_ = nrmse(X[1:], one_step(mdl, X, U))
             per[k] = {"free_run": dict(zip(STATE_NAMES, fr.tolist(), strict=True)),
                       "one_step": dict(zip(STATE_NAMES, os_.tolist(), strict=True))}
         metrics["models"][name] = per
-    if n_centers is not None and not a.no_dense_check and len(x) <= 6000:
+    if n_centers is not None and not a.no_dense_check and len(x) <= 3000:
         t0 = time.perf_counter()
-        dense = LpvProblem(x, u, xn, p_index=tuple(a.p_index)).fit(res.gamma, res.sigma)
+        dense = LpvProblem(x, u, xn, p_index=tuple(a.p_index), exogenous=exo).fit(res.gamma, res.sigma)
         timing["dense_fit_s"] = time.perf_counter() - t0
         fr = nrmse(Xt[1:], simulate(dense, Xt[0], Ut)[1:])
         metrics["dense_check"] = {"note": "dense dual refitted at the Nyström-optimal (gamma, sigma)",
@@ -331,14 +421,16 @@ def main(argv: list[str] | None = None) -> int:
     timing["matrices_median_us"] = float(np.median(tm) * 1e6)
     timing["matrices_p99_us"] = float(np.percentile(tm, 99) * 1e6)
 
-    Ab, Bb = arx_in_bar(arx)
+    # the speed-scheduled ARX is compared with paper eq. 18 at 1500 rpm
+    arx_1500 = ArxModel(*arx.matrices(np.array([1500.0]))) if a.full_range else arx
+    Ab, Bb = arx_in_bar(arx_1500)
     metrics.update({
         "paper_nrmse_test": PAPER_NRMSE, "hyperparameters": {"gamma": res.gamma, "sigma": res.sigma,
                                                              "best_J": res.value, "n_trials": a.trials,
                                                              "objective": a.objective,
                                                              "best_trial": svm.meta["hyperparameter_search"]["best_trial"]},
         "n_centers": svm.n_centers, "n_train": int(len(x)), "data_ranges": ranges,
-        "arx_bar_units": {"A": Ab.tolist(), "B": Bb.tolist(), "c": (np.diag([1, 0.01, 1]) @ arx.c).tolist()},
+        "arx_bar_units": {"A": Ab.tolist(), "B": Bb.tolist(), "c": (np.diag([1, 0.01, 1]) @ arx_1500.c).tolist()},
         "paper_arx_eq18": {"A": PAPER_ARX_A.tolist(), "B": PAPER_ARX_B.tolist()},
         "bo_history": res.history, "provenance": provenance, "timing": timing,
     })
@@ -346,17 +438,23 @@ def main(argv: list[str] | None = None) -> int:
     # ---- artifacts, figures, report
     svm.meta["test_nrmse_free_run"] = metrics["models"]["svm_lpv"]["test"]["free_run"]
     arx.meta["test_nrmse_free_run"] = metrics["models"]["arx"]["test"]["free_run"]
-    tag = f"{int(a.speed_rpm)}rpm"
+    tag = "full_range" if a.full_range else f"{int(a.speed_rpm)}rpm"
     p_svm = svm.save(art / f"svm_lpv_{tag}")
     p_arx = arx.save(art / f"arx_{tag}")
     fig_bo(res.history, out / "bo_convergence.png", a.objective)
     fig_compare(t_test[1:], Xt[1:], sims["arx"][1:], sims["svm_lpv"][1:], Ut, out / "model_comparison.png")
-    fig_a_matrix(svm, float(np.mean(CONSTRAINTS["vgt_pct_open"])), out / "a_matrix_elements.png")
+    if a.full_range:
+        fig_a_matrix_speed(svm, float(np.mean(CONSTRAINTS["soi_deg_atdc"])), out / "a_matrix_fq_speed.png")
+    else:
+        fig_a_matrix(svm, float(np.mean(CONSTRAINTS["vgt_pct_open"])), out / "a_matrix_elements.png")
     timing["total_s"] = time.perf_counter() - t_all
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float) + "\n")
 
+    if a.full_range:
+        print("\n" + "\n".join(speed_nrmse_table(metrics)))
     te = {m: metrics["models"][m]["test"]["free_run"] for m in ("arx", "svm_lpv")}
-    print(f"\nTest-data free-run NRMSE [%] (RMSE / range), {a.source} data, {len(Ut)} cycles at {a.speed_rpm:.0f} rpm")
+    print(f"\nTest-data free-run NRMSE [%] (RMSE / range), {a.source} data, {len(Ut)} cycles at "
+          f"{provenance['speed_rpm']} rpm")
     print(f"{'output':>12s} {'SVM-LPV':>9s} {'paper':>7s} {'ARX':>9s} {'paper':>7s}")
     for s in ("nox_ppm", "torque_Nm", "p_man_kPa"):
         print(f"{s:>12s} {te['svm_lpv'][s]:9.2f} {PAPER_NRMSE['svm_lpv'][s]:7.2f} {te['arx'][s]:9.2f} "

@@ -9,6 +9,10 @@ master writes them: ``plant.<output>``, ``ctrl.<output>``, ``ref.<signal>``).
 - load (torque tracking) error [%] = Σ_k |T_k − T_ref,k| / Σ_k |T_ref,k| · 100
 - NOx violations = number of cycles with nox_ppm > 500 (the paper's limit), and
   the largest exceedance [ppm]
+- torque above the reference at the FQ bound (issue 16: a model that no longer knows which
+  way fuel moves torque): cycles with FQ at its upper limit (within 0.01 mg) and torque more
+  than 1 N·m above the reference; ``overshoot_at_fq_max_longest`` is the longest run of such
+  cycles, ``overshoot_at_fq_max_cycles`` the cycles in runs longer than 3
 - controller time per cycle [ms] = the controller FMU's doStep wall time
   (mean, median, p99, max), and its own ``solve_time_ms`` output where it has one
 
@@ -24,7 +28,18 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from fmu_common.signals import CONSTRAINTS
+
 NOX_LIMIT_PPM = 500.0
+FQ_MAX_MG = CONSTRAINTS["fuel_mg"][1]  #: the FQ upper limit of the paper's constraint table
+OVERSHOOT_TOL_NM = 1.0
+
+
+def runs_of(mask: np.ndarray) -> list[int]:
+    """Lengths of the runs of consecutive True values in a boolean array."""
+    m = np.concatenate([[0], np.asarray(mask, dtype=np.int8), [0]])
+    d = np.diff(m)
+    return (np.flatnonzero(d == -1) - np.flatnonzero(d == 1)).tolist()
 
 
 def summary(df: pd.DataFrame, plant: str = "plant", ctrl: str = "ctrl", skip_cycles: int = 0) -> dict[str, Any]:
@@ -51,6 +66,10 @@ def summary(df: pd.DataFrame, plant: str = "plant", ctrl: str = "ctrl", skip_cyc
         T, R = d[f"{plant}.torque_Nm"].to_numpy(), d["ref.torque_ref_Nm"].to_numpy()
         out["load_error_pct"] = float(np.sum(np.abs(T - R)) / np.sum(np.abs(R)) * 100.0)
         out["torque_rmse_Nm"] = float(np.sqrt(np.mean((T - R) ** 2)))
+        if fuel_col:
+            runs = runs_of((d[fuel_col].to_numpy() >= FQ_MAX_MG - 0.01) & (T > R + OVERSHOOT_TOL_NM))
+            out["overshoot_at_fq_max_longest"] = int(max(runs, default=0))
+            out["overshoot_at_fq_max_cycles"] = int(sum(r for r in runs if r > 3))
     for name, col in ((ctrl, f"{ctrl}.dostep_ms"), (plant, f"{plant}.dostep_ms")):
         if col in d:
             x = d[col].to_numpy()

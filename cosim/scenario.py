@@ -20,7 +20,8 @@ number of engine cycles and the seed. Example (``cosim/scenarios/bm_1500.toml``)
     to = ["plant.speed_rpm", "ctrl.speed_rpm"]
 
 Signal kinds: ``constant`` (value), ``random_steps`` (lo, hi, hold_min,
-hold_max, optional seed and initial), ``ramp`` (start, stop), ``file``
+hold_max, optional seed and initial), ``random_ramps`` (the same plus ramp_min,
+ramp_max: holds joined by linear ramps, a speed trace), ``ramp`` (start, stop), ``file``
 (path, column). A signal without its own seed gets one derived from the
 scenario seed and its name, so the scenario seed alone fixes the run.
 """
@@ -111,11 +112,17 @@ class Scenario:
                 n, self.signal_seed(spec), float(a["lo"]), float(a["hi"]), int(a["hold_min"]),
                 int(a["hold_max"]), None if a.get("initial") is None else float(a["initial"]),
             )
+        if spec.kind == "random_ramps":
+            return signals_gen.random_ramps(
+                n, self.signal_seed(spec), float(a["lo"]), float(a["hi"]), int(a["hold_min"]),
+                int(a["hold_max"]), int(a["ramp_min"]), int(a["ramp_max"]),
+                None if a.get("initial") is None else float(a["initial"]),
+            )
         if spec.kind == "ramp":
             return signals_gen.ramp(n, float(a["start"]), float(a["stop"]))
         if spec.kind == "file":
             return signals_gen.from_file(a["path"], a["column"], n)
-        raise ValueError(f"signal {spec.name}: unknown kind {spec.kind!r} (constant, random_steps, ramp, file)")
+        raise ValueError(f"signal {spec.name}: unknown kind {spec.kind!r} (constant, random_steps, random_ramps, ramp, file)")
 
     # ---------------------------------------------------------------- (de)serialisation
     def to_dict(self) -> dict[str, Any]:
@@ -172,9 +179,15 @@ CONTROLLER_WIRING: tuple[tuple[str, str], ...] = (
 )
 
 
+#: The transient speed trace of the full-range comparison (issue 16): random holds over
+#: 1000-2400 rpm, 150-400 cycles each, joined by ramps of 50-250 cycles.
+TRANSIENT_SPEED: dict[str, Any] = {"kind": "random_ramps", "lo": 1000.0, "hi": 2400.0, "hold_min": 150,
+                                   "hold_max": 400, "ramp_min": 50, "ramp_max": 250}
+
+
 def closed_loop(
     controller: str,
-    speed_rpm: float,
+    speed_rpm: float | dict[str, Any],
     n_cycles: int,
     seed: int,
     torque_lo_Nm: float = 60.0,
@@ -187,9 +200,19 @@ def closed_loop(
     plant: str = "EnginePlant",
 ) -> Scenario:
     """A controller FMU + EnginePlant.fmu at constant speed on a random step torque
-    reference (the paper's closed-loop test), wired by the shared controller interface."""
+    reference (the paper's closed-loop test), wired by the shared controller interface.
+
+    ``speed_rpm`` a number (constant speed) or a generated speed signal's arguments with
+    its ``kind`` (e.g. :data:`TRANSIENT_SPEED`)."""
+    if isinstance(speed_rpm, dict):
+        sargs = dict(speed_rpm)
+        speed = SignalSpec("speed_rpm", str(sargs.pop("kind")), ("plant.speed_rpm", "ctrl.speed_rpm"), sargs)
+        tag = "transient"
+    else:
+        speed = SignalSpec("speed_rpm", "constant", ("plant.speed_rpm", "ctrl.speed_rpm"), {"value": float(speed_rpm)})
+        tag = f"{int(speed_rpm)}rpm"
     return Scenario(
-        name=name or f"{controller}_{int(speed_rpm)}rpm_seed{seed}",
+        name=name or f"{controller}_{tag}_seed{seed}",
         n_cycles=n_cycles,
         seed=seed,
         fmus=(
@@ -198,7 +221,7 @@ def closed_loop(
         ),
         connections=CONTROLLER_WIRING,
         signals=(
-            SignalSpec("speed_rpm", "constant", ("plant.speed_rpm", "ctrl.speed_rpm"), {"value": float(speed_rpm)}),
+            speed,
             SignalSpec("torque_ref_Nm", "random_steps", ("ctrl.torque_ref_Nm",),
                        {"lo": torque_lo_Nm, "hi": torque_hi_Nm, "hold_min": hold_min, "hold_max": hold_max}),
         ),

@@ -48,6 +48,46 @@ def random_steps(
     return out
 
 
+def random_ramps(
+    n_cycles: int,
+    seed: int,
+    lo: float,
+    hi: float,
+    hold_min: int,
+    hold_max: int,
+    ramp_min: int,
+    ramp_max: int,
+    initial: float | None = None,
+) -> np.ndarray:
+    """Random levels, uniform in [lo, hi], each held ``hold_min..hold_max`` cycles and joined
+    by linear ramps of ``ramp_min..ramp_max`` cycles (a speed trace: holds with ramps between).
+
+    ``initial`` fixes the first level. The ramp ends on the next level exactly.
+    """
+    if n_cycles <= 0:
+        raise ValueError(f"n_cycles must be positive, got {n_cycles}")
+    if not (hold_min >= 1 and hold_max >= hold_min and ramp_min >= 1 and ramp_max >= ramp_min):
+        raise ValueError(f"need 1 <= hold_min <= hold_max and 1 <= ramp_min <= ramp_max, got "
+                         f"{hold_min}, {hold_max}, {ramp_min}, {ramp_max}")
+    if not hi >= lo:
+        raise ValueError(f"need lo <= hi, got {lo}, {hi}")
+    rng = np.random.default_rng(seed)
+    out = np.empty(n_cycles)
+    level = float(initial) if initial is not None else float(rng.uniform(lo, hi))
+    k = 0
+    while k < n_cycles:
+        hold = int(rng.integers(hold_min, hold_max + 1))
+        out[k : k + hold] = level
+        k += hold
+        nxt = float(rng.uniform(lo, hi))
+        r = int(rng.integers(ramp_min, ramp_max + 1))
+        seg = level + (nxt - level) * np.arange(1, r + 1) / r
+        out[k : k + r] = seg[: max(0, min(r, n_cycles - k))]
+        k += r
+        level = nxt
+    return out
+
+
 def ramp(n_cycles: int, start: float, stop: float) -> np.ndarray:
     """Linear ramp from ``start`` to ``stop`` over ``n_cycles`` cycles."""
     return np.linspace(start, stop, n_cycles)

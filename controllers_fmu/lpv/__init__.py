@@ -1,17 +1,19 @@
-"""SVM-LPV and ARX models of the engine at one speed (paper Sec. 4), pure numpy/scipy.
+"""SVM-LPV and ARX models of the engine (paper Sec. 4; speed-scheduled variants beyond it), pure numpy/scipy.
 
 Public API::
 
     SvmLpvModel, ArxModel    # both implement controllers_fmu.base.StateSpaceModel
-    fit_svm_lpv, fit_arx     # identification from transition pairs (x, u) -> x_next
+    SpeedArxModel            # ARX affine in speed (the full-range comparison model)
+    fit_svm_lpv, fit_arx, fit_speed_arx  # identification from transition pairs (x, u) -> x_next
     LpvProblem               # prepared data, cheap re-fits for hyperparameter search
-    nrmse, simulate          # the project's NRMSE (RMSE / range, %) and free-run simulation
+    nrmse, simulate, one_step  # the project's NRMSE (RMSE / range, %), free-run and one-step prediction
 
 Hyperparameter search (optuna, imported lazily) lives in ``.search``.
 """
 
-from .arx import ArxModel, fit_arx
-from .metrics import nrmse, simulate
+from .arx import ArxModel, SpeedArxModel, fit_arx, fit_speed_arx
+from .metrics import nrmse, one_step, simulate
 from .svm import LpvProblem, LpvScaling, SvmLpvModel, fit_svm_lpv
 
-__all__ = ["ArxModel", "LpvProblem", "LpvScaling", "SvmLpvModel", "fit_arx", "fit_svm_lpv", "nrmse", "simulate"]
+__all__ = ["ArxModel", "LpvProblem", "LpvScaling", "SpeedArxModel", "SvmLpvModel", "fit_arx", "fit_speed_arx",
+           "fit_svm_lpv", "nrmse", "one_step", "simulate"]

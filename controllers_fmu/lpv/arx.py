@@ -105,3 +105,78 @@ def fit_arx(
         "x_min": x.min(0), "x_max": x.max(0), "u_min": u.min(0), "u_max": u.max(0),
     }
     return ArxModel(A, B, c, {**info, **(meta or {})})
+
+
+class SpeedArxModel:
+    """Speed-scheduled ARX: the comparison model of the full-range identification (not in the paper).
+
+    ``x(k+1) = (A0 + s A1) x + (B0 + s B1) u + c0 + s c1``, ``s = (speed_rpm - n0) / n_scale``:
+    the ARX of paper eq. 18 with every matrix affine in the engine speed, fitted by ordinary
+    least squares on the regressor ``[x, u, 1] ⊗ [1, s]``. Inputs are u_ext = [fuel_mg,
+    soi_deg_atdc, vgt_pct_open, speed_rpm] (see :mod:`.svm`).
+    """
+
+    schedules_on_u_only = True
+
+    def __init__(self, theta: np.ndarray, n0: float, n_scale: float, meta: dict[str, Any] | None = None):
+        self.theta = np.asarray(theta, float)  #: (2, n_x, n_x + n_u + 1): [constant part, speed slope]
+        self.n0 = float(n0)
+        self.n_scale = float(n_scale)
+        self.meta: dict[str, Any] = dict(meta or {})
+        self.meta.setdefault("exogenous", ["speed_rpm"])
+
+    def scheduling(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """p = [speed_rpm] (u is u_ext)."""
+        return np.asarray(u, float)[3:4]
+
+    def matrices(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        A, B, c = self.matrices_batch(np.atleast_2d(p))
+        return A[0], B[0], c[0]
+
+    def scheduling_batch(self, U: np.ndarray) -> np.ndarray:
+        return np.atleast_2d(np.asarray(U, float))[:, 3:4]
+
+    def matrices_batch(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        s = (np.asarray(P, float)[:, 0] - self.n0) / self.n_scale
+        th = self.theta[0][None] + s[:, None, None] * self.theta[1][None]  # (T, n_x, n_x + n_u + 1)
+        return th[:, :, :3], th[:, :, 3:6], th[:, :, 6]
+
+    def save(self, path: str | Path) -> Path:
+        meta = {"model": "SpeedArxModel", **self.meta}
+        return save_arrays(path, {"theta": self.theta, "n0": np.array(self.n0), "n_scale": np.array(self.n_scale)},
+                           meta)
+
+    @classmethod
+    def load(cls, path: str | Path) -> SpeedArxModel:
+        a, meta = load_arrays(path)
+        if meta.get("model") != "SpeedArxModel":
+            raise ValueError(f"{path}: not a SpeedArxModel artifact (model={meta.get('model')!r})")
+        return cls(a["theta"], float(a["n0"]), float(a["n_scale"]), meta)
+
+
+def fit_speed_arx(x: np.ndarray, u_ext: np.ndarray, x_next: np.ndarray, *,
+                  meta: dict[str, Any] | None = None) -> SpeedArxModel:
+    """Least-squares fit of :class:`SpeedArxModel` (u_ext: the three inputs, then speed_rpm).
+
+    The speed is centred and scaled by its mid- and half-range; the regressor columns are
+    scaled to unit RMS before ``numpy.linalg.lstsq``, as in :func:`fit_arx`.
+    """
+    x = np.asarray(x, float)
+    u = np.asarray(u_ext, float)
+    y = np.asarray(x_next, float)
+    if u.shape[1] != 4:
+        raise ValueError(f"u_ext must be (N, 4) [fuel, soi, vgt, speed], got {u.shape}")
+    n_lo, n_hi = float(u[:, 3].min()), float(u[:, 3].max())
+    n0, n_sc = (n_hi + n_lo) / 2.0, max((n_hi - n_lo) / 2.0, 1.0)
+    s = (u[:, 3:4] - n0) / n_sc
+    base = np.hstack([x, u[:, :3], np.ones((x.shape[0], 1))])
+    Phi = np.hstack([base, base * s])
+    sc = np.sqrt(np.mean(Phi**2, axis=0))
+    sc[sc == 0] = 1.0
+    th, *_ = np.linalg.lstsq(Phi / sc, y, rcond=None)
+    th = (th / sc[:, None]).T  # (n_x, 2 * 7)
+    theta = np.stack([th[:, :7], th[:, 7:]])
+    info = {"method": "ordinary least squares on [x, u, 1] (x) [1, s], s = (n - n0) / n_scale",
+            "n_samples": int(x.shape[0]), "x_min": x.min(0), "x_max": x.max(0), "u_min": u.min(0),
+            "u_max": u.max(0), "exogenous": ["speed_rpm"]}
+    return SpeedArxModel(theta, n0, n_sc, {**info, **(meta or {})})

@@ -41,7 +41,8 @@ def nrmse(y_true: np.ndarray, y_pred: np.ndarray) -> np.ndarray:
 def simulate(model: Any, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
     """Free-run simulation: x(k+1) = A(p(k)) x(k) + B(p(k)) u(k) + c(p(k)), own predictions fed back.
 
-    ``x0`` (n_x,) is the initial state, ``U`` (T, n_u) the inputs; returns
+    ``x0`` (n_x,) is the initial state, ``U`` (T, n_u) the inputs (u_ext for a model with
+    exogenous scheduling: columns beyond B's width schedule but do not multiply B); returns
     ``X`` (T+1, n_x) with ``X[0] = x0`` and ``X[k+1]`` the prediction after
     applying ``U[k]``. Models whose scheduling depends on u only and that
     provide ``matrices_batch(P)`` are evaluated in one batch (the matrices
@@ -55,13 +56,24 @@ def simulate(model: Any, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
     X[0] = x
     if getattr(model, "schedules_on_u_only", False) and hasattr(model, "matrices_batch"):
         A, B, c = model.matrices_batch(model.scheduling_batch(U))
-        Bu = np.einsum("kij,kj->ki", B, U) + c
+        Bu = np.einsum("kij,kj->ki", B, U[:, : B.shape[-1]]) + c
         for k in range(T):
             x = A[k] @ x + Bu[k]
             X[k + 1] = x
         return X
     for k in range(T):
         A, B, c = model.matrices(model.scheduling(x, U[k]))
-        x = A @ x + B @ U[k] + c
+        x = A @ x + B @ U[k][: B.shape[-1]] + c
         X[k + 1] = x
     return X
+
+
+def one_step(model: Any, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+    """One-step predictions x̂(k+1) = A(p(k)) x(k) + B(p(k)) u(k) + c(p(k)) from the measured x(k).
+
+    ``X`` (T+1, n_x) measured states, ``U`` (T, n_u) (u_ext allowed, as in :func:`simulate`);
+    returns (T, n_x), the prediction of X[1:]. Needs ``scheduling_batch``/``matrices_batch``.
+    """
+    U = np.atleast_2d(np.asarray(U, dtype=float))
+    A, B, c = model.matrices_batch(model.scheduling_batch(U))
+    return np.einsum("kij,kj->ki", A, X[:-1]) + np.einsum("kij,kj->ki", B, U[:, : B.shape[-1]]) + c

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from .metrics import simulate
+from .metrics import one_step, simulate
 from .svm import LpvProblem, SvmLpvModel
 
 #: Objective value given to a trial whose model diverges or fails.
@@ -53,8 +53,7 @@ def validation_cost(model: Any, segments: Sequence[tuple[np.ndarray, np.ndarray]
         if objective == "free_run":
             Xh = simulate(model, X[0], U)[1:]
         elif objective == "one_step":
-            A, B, c = model.matrices_batch(model.scheduling_batch(U))
-            Xh = np.einsum("kij,kj->ki", A, X[:-1]) + np.einsum("kij,kj->ki", B, U) + c
+            Xh = one_step(model, X, U)
         else:
             raise ValueError(f"unknown objective {objective!r}")
         e = (Xh - X[1:]) / scale

@@ -8,6 +8,16 @@ with x = [torque_Nm, p_man_kPa, nox_ppm], u = [fuel_mg, soi_deg_atdc,
 vgt_pct_open] and the scheduling vector p = u[p_index] (default FQ and SOI,
 as in the paper).
 
+Exogenous scheduling (the full-range model, beyond the paper): measured signals that are
+not decisions, such as ``speed_rpm``, may join p. They are appended to u,
+``u_ext = [fuel_mg, soi_deg_atdc, vgt_pct_open, *exogenous]`` (names in ``meta["exogenous"]``),
+and p_index indexes u_ext (p = [FQ, SOI, n] is ``p_index = (0, 1, 3)``); only the first three
+columns enter the regressor. With the exogenous values fixed (speed is measured and held over
+an MPC horizon) the kernel factorises, ``k_j(p) = k_j(p_u) exp(-(ps_n - c_jn)² / (2σ))``, so
+:meth:`SvmLpvModel.at_exogenous` returns an exact model scheduled on u alone, with the speed
+factor folded into the weights: every consumer of the u-only kernel form (the MPC, its IPOPT
+reference) runs on it unchanged.
+
 Identification (paper eqs. 5-17). With the scaled signals
 ``xs = (x - x_off)/x_scale``, ``us = (u - u_off)/u_scale``,
 ``ps = (p - p_offset)/p_scale`` and the regressor ``z = [xs, us, w0]``
@@ -94,6 +104,8 @@ class LpvScaling:
 
     @classmethod
     def from_data(cls, x: np.ndarray, u: np.ndarray, p_index: tuple[int, ...], w0: float = 1.0) -> LpvScaling:
+        """Mid-ranges and half-ranges of the data; ``u`` may be u_ext (exogenous columns after the
+        three inputs: they enter p only)."""
         def mid_half(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             lo, hi = a.min(0), a.max(0)
             half = (hi - lo) / 2.0
@@ -103,15 +115,17 @@ class LpvScaling:
         xo, xsc = mid_half(x)
         uo, usc = mid_half(u)
         pi = tuple(int(i) for i in p_index)
-        return cls(xo, xsc, uo, usc, pi, uo[list(pi)].copy(), usc[list(pi)].copy(), float(w0))
+        return cls(xo, xsc, uo[:N_U].copy(), usc[:N_U].copy(), pi, uo[list(pi)].copy(), usc[list(pi)].copy(),
+                   float(w0))
 
     def regressor(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """z = [xs, us, w0] per row, shape (N, n_x + n_u + 1)."""
         n = x.shape[0]
-        return np.hstack([(x - self.x_off) / self.x_scale, (u - self.u_off) / self.u_scale,
+        return np.hstack([(x - self.x_off) / self.x_scale, (u[:, :N_U] - self.u_off) / self.u_scale,
                           np.full((n, 1), self.w0)])
 
     def sched(self, u: np.ndarray) -> np.ndarray:
+        """Scaled scheduling vectors of the rows of u (or u_ext)."""
         return (u[:, list(self.p_index)] - self.p_offset) / self.p_scale
 
     def to_dict(self) -> dict[str, Any]:
@@ -159,9 +173,50 @@ class SvmLpvModel:
     def n_centers(self) -> int:
         return self.centers.shape[0]
 
+    @property
+    def exogenous(self) -> tuple[str, ...]:
+        """Names of the exogenous scheduling signals appended to u (empty: scheduled on u alone)."""
+        return tuple(self.meta.get("exogenous", ()))
+
+    def exogenous_range(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) of the exogenous signals over the training data (the model's validity box)."""
+        lo = np.asarray(self.meta.get("u_min", []), float)[N_U:]
+        hi = np.asarray(self.meta.get("u_max", []), float)[N_U:]
+        if lo.size != len(self.exogenous) or hi.size != len(self.exogenous):
+            raise ValueError("model metadata lacks the training range of its exogenous signals")
+        return lo, hi
+
+    def at_exogenous(self, values: np.ndarray | list[float] | tuple[float, ...]) -> SvmLpvModel:
+        """The exact model at fixed exogenous values (e.g. ``[speed_rpm]``), scheduled on u alone.
+
+        k_j(p) = k_j(p_u) f_j with f_j = exp(-Σ_e (ps_e - c_je)² / (2σ)) (module doc), so the
+        returned model has the u-columns of the centres and the weights W_j f_j. A model without
+        exogenous scheduling is returned as it is.
+        """
+        if not self.exogenous:
+            return self
+        w = np.asarray(values, float).reshape(-1)
+        if w.size != len(self.exogenous) or not np.all(np.isfinite(w)):
+            raise ValueError(f"need {len(self.exogenous)} finite exogenous values {self.exogenous}, got {values!r}")
+        keep = self.p_index < N_U
+        exo = ~keep
+        ps = (w[self.p_index[exo] - N_U] - self.p_offset[exo]) / self.p_scale[exo]
+        d = self.centers[:, exo] - ps
+        f = np.exp(-(d * d).sum(1) / (2.0 * self.sigma))[:, None]
+        meta = {**self.meta, "exogenous": [], "exogenous_values": dict(zip(self.exogenous, w.tolist(), strict=True))}
+        return SvmLpvModel(self.centers[:, keep], self.sigma, self.p_offset[keep], self.p_scale[keep],
+                           self.p_index[keep], self.WA * f, self.WB * f, self.Wc * f, meta)
+
+    def at_speed(self, speed_rpm: float) -> SvmLpvModel:
+        """:meth:`at_exogenous` for a model whose one exogenous signal is ``speed_rpm``."""
+        if self.exogenous and self.exogenous != ("speed_rpm",):
+            raise ValueError(f"model is scheduled on {self.exogenous}, not speed_rpm alone")
+        return self.at_exogenous([speed_rpm])
+
     # --- StateSpaceModel -------------------------------------------------
     def scheduling(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """p = u[p_index] in physical units (default [fuel_mg, soi_deg_atdc])."""
+        """p = u[p_index] in physical units (default [fuel_mg, soi_deg_atdc]); u is u_ext for a
+        model with exogenous scheduling."""
         return np.asarray(u, float)[self.p_index]
 
     def matrices(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -172,7 +227,7 @@ class SvmLpvModel:
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """One cycle x(k+1) = A(p) x + B(p) u + c(p) with p = scheduling(x, u)."""
         A, B, c = self.matrices(self.scheduling(x, u))
-        return A @ np.asarray(x, float) + B @ np.asarray(u, float) + c
+        return A @ np.asarray(x, float) + B @ np.asarray(u, float)[:N_U] + c
 
     def linearize(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Exact first-order expansion of x(k+1) = f(x, u) including the dependence of p on u.
@@ -262,12 +317,15 @@ class LpvProblem:
 
     def __init__(self, x: np.ndarray, u: np.ndarray, x_next: np.ndarray, *,
                  p_index: tuple[int, ...] = (0, 1), n_centers: int | None = None, w0: float = 1.0,
-                 meta: dict[str, Any] | None = None):
+                 meta: dict[str, Any] | None = None, exogenous: tuple[str, ...] = ()):
         x = np.asarray(x, float)
         u = np.asarray(u, float)
         y = np.asarray(x_next, float)
-        if not (x.shape[0] == u.shape[0] == y.shape[0]) or x.shape[1] != N_X or y.shape[1] != N_X or u.shape[1] != N_U:
-            raise ValueError(f"bad shapes x{x.shape} u{u.shape} x_next{y.shape}")
+        n_u = N_U + len(exogenous)
+        if not (x.shape[0] == u.shape[0] == y.shape[0]) or x.shape[1] != N_X or y.shape[1] != N_X or u.shape[1] != n_u:
+            raise ValueError(f"bad shapes x{x.shape} u{u.shape} x_next{y.shape} (u: 3 inputs + exogenous {exogenous})")
+        if not all(0 <= int(i) < n_u for i in p_index):
+            raise ValueError(f"p_index {p_index} outside u_ext of width {n_u}")
         self.sc = LpvScaling.from_data(np.vstack([x, y]), u, p_index, w0)
         self.Z = self.sc.regressor(x, u)
         self.P = self.sc.sched(u)
@@ -277,7 +335,7 @@ class LpvProblem:
         self.meta_base = {
             "n_samples": int(self.n), "p_index": list(self.sc.p_index),
             "x_min": x.min(0), "x_max": x.max(0), "u_min": u.min(0), "u_max": u.max(0),
-            "scaling": self.sc.to_dict(), **(meta or {}),
+            "scaling": self.sc.to_dict(), "exogenous": list(exogenous), **(meta or {}),
         }
         if self.dense:
             self.centers = self.P
@@ -347,14 +405,16 @@ class LpvProblem:
 
 def fit_svm_lpv(x: np.ndarray, u: np.ndarray, x_next: np.ndarray, *, gamma: float | np.ndarray = 1e3,
                 sigma: float = 0.5, p_index: tuple[int, ...] = (0, 1), n_centers: int | None = None,
-                w0: float = 1.0, meta: dict[str, Any] | None = None) -> SvmLpvModel:
+                w0: float = 1.0, meta: dict[str, Any] | None = None,
+                exogenous: tuple[str, ...] = ()) -> SvmLpvModel:
     """Identify an SVM-LPV model from transition pairs (x(k), u(k)) -> x(k+1).
 
     ``x``, ``x_next`` (N, 3) in [torque_Nm, p_man_kPa, nox_ppm]; ``u`` (N, 3)
-    in [fuel_mg, soi_deg_atdc, vgt_pct_open]; ``gamma`` scalar or one per
+    in [fuel_mg, soi_deg_atdc, vgt_pct_open] (u_ext with ``exogenous`` columns after them);
+    ``gamma`` scalar or one per
     state (the paper's diagonal γ); ``sigma`` the RBF width in scaled-p units
     (K = exp(-||Δps||²/(2σ)), ps spans [-1, 1]); ``n_centers`` None for the
     dense dual, M for the Nyström fixed-size form. Deterministic.
     """
-    prob = LpvProblem(x, u, x_next, p_index=p_index, n_centers=n_centers, w0=w0)
+    prob = LpvProblem(x, u, x_next, p_index=p_index, n_centers=n_centers, w0=w0, exogenous=exogenous)
     return prob.fit(gamma, sigma, meta)

@@ -128,6 +128,17 @@ class LpvMpc:
 
     def __init__(self, model: Any, config: MpcConfig | None = None, qp_solver: QpSolver | None = None) -> None:
         self.cfg = config or MpcConfig()
+        #: the model as given; for a speed-scheduled model (``model.exogenous == ("speed_rpm",)``)
+        #: ``self.model`` is its exact slice at the measured speed (``at_speed``), renewed when the
+        #: speed changes, the speed clamped to the model's training range
+        self.full_model = model
+        self._speed_range: tuple[float, float] | None = None
+        self._speed = math.nan
+        if tuple(getattr(model, "exogenous", ())):
+            lo, hi = model.exogenous_range()
+            self._speed_range = (float(lo[0]), float(hi[0]))
+            self._speed = min(max(1500.0, self._speed_range[0]), self._speed_range[1])
+            model = model.at_speed(self._speed)
         self.model = model
         self.evaluator = ModelEvaluator(model)
         c = self.cfg
@@ -269,11 +280,25 @@ class LpvMpc:
         x0l = [tq, pm, nox]
         upl = self.u_prev.tolist()
         tm = [0, 0, 0]  # model, build, solve [ns]
+        if self._speed_range is not None:
+            self._reschedule(float(m.speed_rpm), tm)
         # phase 1: the SQP from the previous move; phase 2: a second start where the NOx limit binds
         run = self._run(x0l, tref, upl, upl, True, tm)
         run, iters = self._globalise(run, x0l, tref, upl, tm)
         # phase 3: apply the move (or hold the previous one), diagnostics
         return self._command(run, x0l, iters, t0, tm)
+
+    def _reschedule(self, speed_rpm: float, tm: list[int]) -> None:
+        """Slice the speed-scheduled model at the measured speed (clamped to its training range)."""
+        lo, hi = self._speed_range  # type: ignore[misc]
+        n = lo if speed_rpm < lo else (hi if speed_rpm > hi else speed_rpm)
+        if n == self._speed:
+            return
+        tb = time.perf_counter_ns()
+        self._speed = n
+        self.model = self.full_model.at_speed(n)
+        self.evaluator = ModelEvaluator(self.model, check_kernel=False)
+        tm[0] += time.perf_counter_ns() - tb
 
     def _globalise(self, run: _Run, x0l: list[float], tref: float, upl: list[float],
                    tm: list[int]) -> tuple[_Run, int]:

@@ -65,6 +65,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--weights", type=Path, default=None,
                    help="where the network goes (default: ARTIFACTS/imitation_lstm.safetensors; "
                         "with --quick and no --artifacts: OUT/)")
+    p.add_argument("--speeds", type=float, nargs="+", default=None,
+                   help="constant speeds of the data runs [rpm] (default 1100-1700 in steps of 100)")
+    p.add_argument("--eval-speeds", type=float, nargs="+", default=None,
+                   help="speeds of the closed-loop check [rpm] (default 1500 1200)")
     p.add_argument("--no-progress", action="store_true")
     return p
 
@@ -122,7 +126,8 @@ def main(argv: list[str] | None = None) -> int:
     prog = not args.no_progress
 
     data_cfg = DataConfig(seed=args.seed, total_s=args.total_s or (120.0 if quick else 2000.0),
-                          speeds_rpm=(1200.0, 1500.0) if quick else DataConfig.speeds_rpm)
+                          speeds_rpm=tuple(args.speeds) if args.speeds else
+                          ((1200.0, 1500.0) if quick else DataConfig.speeds_rpm))
     cfg = TrainConfig(seed=args.seed)
     if quick:
         cfg = replace(cfg, epochs=30, window=32, stride=8, burn_in=8, lr_drop_period=10)
@@ -141,7 +146,8 @@ def main(argv: list[str] | None = None) -> int:
     rounds = args.dagger_rounds if args.dagger_rounds is not None else (1 if quick else 3)
     round_s = args.dagger_s or (40.0 if quick else 300.0)
     d_epochs = args.dagger_epochs or (10 if quick else 100)
-    ev = EvalConfig(duration_s=args.eval_s or (20.0 if quick else 60.0))
+    ev = EvalConfig(duration_s=args.eval_s or (20.0 if quick else 60.0),
+                    **({"speeds_rpm": tuple(args.eval_speeds)} if args.eval_speeds else {}))
 
     expert_kind = args.expert
     if expert_kind == "auto":
