@@ -70,6 +70,9 @@ class FmuSpec:
     artifacts: tuple[str, ...] = ()  #: data files copied flat into ``resources/``
     requirements: tuple[str, ...] = ("numpy",)  #: third-party packages the FMU imports
     options: dict[str, bool] = field(default_factory=lambda: {"canGetAndSetFMUstate": True})
+    #: further data files copied when present (the full-range model and network: an FMU built
+    #: without them runs the paper's model and says so if a parameter asks for them)
+    optional_artifacts: tuple[str, ...] = ()
 
 
 ART = "controllers_fmu/artifacts"
@@ -89,13 +92,13 @@ SPECS: dict[str, FmuSpec] = {
         FmuSpec("LinearMPC", "controllers_fmu/linearmpc_slave.py", "linearmpc_pkg", _MPC,
                 (f"{ART}/arx_1500rpm.npz", f"{ART}/arx_1500rpm.json"), ("numpy", "scipy", "daqp")),
         FmuSpec("LpvMPC", "controllers_fmu/lpvmpc_slave.py", "lpvmpc_pkg", _MPC,
-                (f"{ART}/svm_lpv_1500rpm.npz", f"{ART}/svm_lpv_1500rpm.json", f"{ART}/svm_lpv_full_range.npz",
-                 f"{ART}/svm_lpv_full_range.json"), ("numpy", "scipy", "daqp")),
+                (f"{ART}/svm_lpv_1500rpm.npz", f"{ART}/svm_lpv_1500rpm.json"), ("numpy", "scipy", "daqp"),
+                optional_artifacts=(f"{ART}/svm_lpv_full_range.npz", f"{ART}/svm_lpv_full_range.json")),
         FmuSpec("ImitationMPC", "controllers_fmu/imitationmpc_slave.py", "imitationmpc_pkg",
                 (*SHELL, *_CTRL, "controllers_fmu/imitation/__init__.py", "controllers_fmu/imitation/core.py"),
-                (f"{ART}/imitation_lstm.safetensors", f"{ART}/imitation_lstm.json",
-                 f"{ART}/imitation_lstm_full_range.safetensors", f"{ART}/imitation_lstm_full_range.json"),
-                ("numpy", "safetensors")),
+                (f"{ART}/imitation_lstm.safetensors", f"{ART}/imitation_lstm.json"), ("numpy", "safetensors"),
+                optional_artifacts=(f"{ART}/imitation_lstm_full_range.safetensors",
+                                    f"{ART}/imitation_lstm_full_range.json")),
     ]
 }
 
@@ -115,10 +118,12 @@ def vendor_imports(text: str, package: str, where: str = "?") -> str:
 
 
 def _artifacts(spec: FmuSpec, artifact_dir: Path | None) -> list[Path]:
-    """The spec's artifact files, from ``artifact_dir`` (same file names) when given."""
-    if artifact_dir is None:
-        return [REPO / a for a in spec.artifacts]
-    return [Path(artifact_dir) / Path(a).name for a in spec.artifacts]
+    """The spec's artifact files, from ``artifact_dir`` (same file names) when given: the
+    required ones, then the optional ones that exist."""
+    def where(a: str) -> Path:
+        return REPO / a if artifact_dir is None else Path(artifact_dir) / Path(a).name
+
+    return [where(a) for a in spec.artifacts] + [p for p in map(where, spec.optional_artifacts) if p.exists()]
 
 
 def _inputs(spec: FmuSpec, artifact_dir: Path | None = None) -> list[Path]:

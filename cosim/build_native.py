@@ -3,7 +3,8 @@
 Assembled by ``python -m cosim build`` (``cosim.build.ensure_built`` dispatches here):
 
 1. the Python ImitationMPC.fmu is built (cached) and its ``modelDescription.xml`` is the
-   template: the same variables, value references, descriptions and ModelStructure; only
+   template: the same variables (less the ``network`` parameter: the C FMU's network is the
+   shipped 1500 rpm one, compiled in), value references, descriptions and ModelStructure; only
    the model name, identifier, GUID, ``needsExecutionTool="false"``,
    ``canSerializeFMUstate="true"`` and the ``<SourceFiles>`` list change;
 2. ``fmu_vars.h`` (value references, start values, GUID) is generated from it;
@@ -35,6 +36,16 @@ NAME = "ImitationMPCNative"
 SHELL = REPO / "fmu_common" / "native" / "imitation_fmu.c"
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden")
 SOURCES = ("imitation_fmu.c", "imitation_net.c")
+
+
+def _drop_network_parameter(md: ET.Element) -> None:
+    """The Python FMU's ``network`` parameter chooses weights at run time; the C FMU has its
+    network compiled in (the shipped 1500 rpm one), so the parameter is left out. It is the
+    last variable, so the other value references and the ModelStructure indices stay."""
+    mv = md.find("ModelVariables")
+    svs = mv.findall("ScalarVariable")
+    if svs and svs[-1].get("name") == "network":
+        mv.remove(svs[-1])
 
 
 def _vars_header(md: ET.Element, guid: str) -> str:
@@ -102,7 +113,7 @@ def build_native(dest: Path = DEFAULT_DEST, force: bool = False, artifact_dir: P
         return None
     dest = Path(dest)
     py_fmu = build_fmu(SPECS["ImitationMPC"], dest, False, artifact_dir)
-    weights, provenance = _artifacts(SPECS["ImitationMPC"], artifact_dir)
+    weights, provenance = _artifacts(SPECS["ImitationMPC"], artifact_dir)[:2]  # the 1500 rpm network
     template = zipfile.ZipFile(py_fmu).read("modelDescription.xml")
     h = hashlib.sha256(template + weights.read_bytes() + SHELL.read_bytes() + FMI2_HEADER.read_bytes()
                        + Path(__file__).read_bytes()
@@ -113,6 +124,7 @@ def build_native(dest: Path = DEFAULT_DEST, force: bool = False, artifact_dir: P
         return out
     guid = str(uuid.uuid5(uuid.NAMESPACE_URL, f"impc:{NAME}:{digest}"))
     md = ET.fromstring(template)
+    _drop_network_parameter(md)
     vars_h = _vars_header(md, guid)
     net_h, net_c = render(weights)
     with tempfile.TemporaryDirectory(prefix="build_native_") as tmp:

@@ -438,6 +438,10 @@ def main(argv: list[str] | None = None) -> int:
     # ---- artifacts, figures, report
     svm.meta["test_nrmse_free_run"] = metrics["models"]["svm_lpv"]["test"]["free_run"]
     arx.meta["test_nrmse_free_run"] = metrics["models"]["arx"]["test"]["free_run"]
+    if a.full_range:  # the unseen constant-speed runs as well
+        for mdl, name in ((svm, "svm_lpv"), (arx, "arx")):
+            mdl.meta["test_nrmse_free_run_by_set"] = {k: v["free_run"] for k, v in metrics["models"][name].items()
+                                                      if k.startswith("test")}
     tag = "full_range" if a.full_range else f"{int(a.speed_rpm)}rpm"
     p_svm = svm.save(art / f"svm_lpv_{tag}")
     p_arx = arx.save(art / f"arx_{tag}")

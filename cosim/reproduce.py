@@ -6,15 +6,21 @@ Stages (each a command of its own, run with this run's folders):
    (``python -m cosim calibrate-benchmark``);
 2. ``identify``   - excitation data -> ARX and SVM-LPV with Bayesian
    optimisation -> test NRMSE, figures (``python -m cosim identify``);
-3. ``imitation``  - LPV-MPC closed-loop data -> LSTM training (+ DAgger)
+3. ``identify_full`` - excitation over 1000-2500 rpm -> SVM-LPV with speed in the
+   scheduling vector and a speed-scheduled ARX, NRMSE at 1200/1500/2000/2400 rpm beside
+   the 1500 rpm models (``python -m cosim identify --full-range``; beyond the paper);
+4. ``imitation``  - LPV-MPC closed-loop data -> LSTM training (+ DAgger)
    (``python -m cosim train-imitation``);
-4. ``evaluate``   - BM / LMPC / LPV-MPC / imitation in closed loop at 1500 and
-   1200 rpm, the results and timing tables, figures
-   (``python -m cosim compare`` on FMUs built from this run's artifacts);
-5. ``tradeoff``   - the NOx-fuel trade-off: MPC weight sweeps, BM at several
+5. ``imitation_full`` - the same recipe on the full-range LPV-MPC at 1000-2400 rpm;
+6. ``evaluate``   - BM / LMPC / LPV-MPC / imitation (and the full-range pair) in closed
+   loop at 1500 and 1200 rpm and on the transient speed-and-load scenario, the results and
+   timing tables, figures (``python -m cosim compare`` on FMUs built from this run's artifacts);
+7. ``speed_sweep`` - the same controllers at constant 1000-2400 rpm (``python -m cosim
+   compare --speeds ...``);
+8. ``tradeoff``   - the NOx-fuel trade-off: MPC weight sweeps, BM at several
    NOx targets, the production-schedule BM, imitation networks at two
    weightings (``python -m cosim tradeoff`` on this run's models);
-6. ``report``     - one Markdown file gathering every table and figure.
+9. ``report``     - one Markdown file gathering every table and figure.
 
 A stage is cached by a key over its inputs: the source files of the code it
 runs, the data files it reads (the benchmark stage: the production CSV
@@ -101,6 +107,33 @@ def _identify(d: Path, art: Path, quick: bool) -> None:
     _cmd("cosim.identify", ["--out", str(d), "--artifacts", str(art)] + (["--quick"] if quick else []))
 
 
+#: Speeds of the full-range imitation data, of its closed-loop check and of the speed sweep [rpm].
+FULL_RANGE_DATA_RPM = ("1000", "1200", "1400", "1600", "1800", "2000", "2200", "2400")
+FULL_RANGE_EVAL_RPM = ("1000", "1500", "2000", "2400")
+SWEEP_RPM = ("1000", "1200", "1500", "1800", "2000", "2400")
+
+
+def _identify_full(d: Path, art: Path, quick: bool) -> None:
+    _cmd("cosim.identify", ["--full-range", "--out", str(d), "--artifacts", str(art)] + (["--quick"] if quick else []))
+
+
+def _imitation_full(d: Path, art: Path, quick: bool) -> None:
+    _cmd("cosim.imitation", ["--out", str(d), "--expert", "lpv-mpc", "--svm-lpv", str(art / "svm_lpv_full_range.npz"),
+                             "--weights", str(art / "imitation_lstm_full_range.safetensors"), "--no-progress"]
+         + (["--quick", "--speeds", "1200", "2000", "--eval-speeds", "1200", "2000"] if quick else
+            ["--speeds", *FULL_RANGE_DATA_RPM, "--eval-speeds", *FULL_RANGE_EVAL_RPM]))
+
+
+def _speed_sweep(d: Path, art: Path, quick: bool) -> None:
+    from .experiments import main as compare_main
+
+    argv = ["--out", str(d), "--fmu-dir", str(d.parent / "fmus"), "--artifacts", str(art), "--transient-cycles", "0",
+            "--speeds", *(("1000", "2400") if quick else SWEEP_RPM)] + (["--cycles", "300"] if quick else [])
+    print("$ " + provenance_command("python -m cosim compare", argv, keep_outside=True), flush=True)
+    if compare_main(argv):
+        raise RuntimeError("speed sweep failed")
+
+
 def _imitation(d: Path, art: Path, quick: bool) -> None:
     _cmd("cosim.imitation", ["--out", str(d), "--artifacts", str(art), "--expert", "lpv-mpc",
                              "--svm-lpv", str(art / "svm_lpv_1500rpm.npz"), "--no-progress"]
@@ -114,7 +147,7 @@ def _evaluate(d: Path, art: Path, quick: bool) -> None:
     fmus = ensure_built(list(ALL_FMUS), d.parent / "fmus", artifact_dir=art)
     argv = ["--out", str(d), "--fmu-dir", str(fmus["EnginePlant"].parent), "--artifacts", str(art)]
     if quick:
-        argv += ["--cycles", "300"]
+        argv += ["--cycles", "300", "--transient-cycles", "300"]
     print("$ " + provenance_command("python -m cosim compare", argv, keep_outside=True), flush=True)
     if compare_main(argv):
         raise RuntimeError("evaluation failed")
@@ -127,9 +160,15 @@ def _tradeoff(d: Path, art: Path, quick: bool) -> None:
 
 def _identify_section(stage_dir: Path) -> str:
     """Identification results (metrics.json and figures of ``cosim identify``) as Markdown."""
+    from .identify import speed_nrmse_table
     from .paper import PAPER_NRMSE as paper
 
     m = json.loads((stage_dir / "metrics.json").read_text())
+    if any(k.startswith("test_") for k in m["models"]["svm_lpv"]):
+        return "\n".join(["## Full-range identification (python -m cosim identify --full-range)", "",
+                          f"NRMSE: {m.get('nrmse_definition', '100 RMSE / range')}; unseen test data, free run.", "",
+                          *speed_nrmse_table(m), "",
+                          *[f"![{p.stem}]({p.name})" for p in sorted(stage_dir.glob("*.png"))], ""])
     lines = ["## Identification (python -m cosim identify)", "",
              f"NRMSE: {m.get('nrmse_definition', '100 RMSE / range')}; unseen test data, free run.", "",
              "| output | SVM-LPV | paper | ARX | paper |", "|---|---|---|---|---|"]
@@ -146,17 +185,19 @@ def _report(d: Path, art: Path, quick: bool) -> None:
     parts = ["# Reproduction of Norouzi et al. (IFAC AAC 2022): report", "",
              "Generated by `python -m cosim reproduce`. Each section is written by its stage.", ""]
     for stage, files in (("benchmark", ("report.md",)), ("identify", ("report.md",)),
-                         ("imitation", ("report.md",)), ("evaluate", ("report.md",)),
-                         ("tradeoff", ("report.md",))):
+                         ("identify_full", ("report.md",)), ("imitation", ("report.md",)),
+                         ("imitation_full", ("report.md",)), ("evaluate", ("report.md",)),
+                         ("speed_sweep", ("report.md",)), ("tradeoff", ("report.md",))):
         for f in files:
             p = root / stage / f
             if p.exists():
                 text = p.read_text()
                 parts += [f"<!-- from {stage}/{f} -->", _relink(text, stage), ""]
-            elif stage == "identify" and (root / stage / "metrics.json").exists():
+            elif stage.startswith("identify") and (root / stage / "metrics.json").exists():
                 parts += [_relink(_identify_section(root / stage), stage), ""]
     (d / "report.md").write_text("\n".join(parts))
-    for stage in ("benchmark", "identify", "imitation", "evaluate", "tradeoff"):
+    for stage in ("benchmark", "identify", "identify_full", "imitation", "imitation_full", "evaluate", "speed_sweep",
+                  "tradeoff"):
         for png in (root / stage).glob("*.png"):
             shutil.copy2(png, d / f"{stage}_{png.name}")
 
@@ -173,16 +214,23 @@ STAGES: tuple[Stage, ...] = (
                         PRODUCTION_CSV), (), _benchmark),
     Stage("identify", ("fmus", "controllers_fmu/lpv", "cosim/identify.py", "cosim/excitation.py",
                        "cosim/master.py", "cosim/build.py"), (), _identify),
+    Stage("identify_full", ("fmus", "controllers_fmu/lpv", "cosim/identify.py", "cosim/excitation.py",
+                            "cosim/master.py", "cosim/build.py", "cosim/signals_gen.py"), ("identify",), _identify_full),
     Stage("imitation", ("fmus/engine", "controllers_fmu/mpc", "controllers_fmu/lpv", "controllers_fmu/imitation",
                         "cosim/imitation"), ("identify",), _imitation),
-    Stage("evaluate", ("fmus", "controllers_fmu", "cosim/experiments.py", "cosim/master.py", "cosim/metrics.py",
-                       "cosim/plots.py"), ("benchmark", "identify", "imitation"), _evaluate),
+    Stage("imitation_full", ("fmus/engine", "controllers_fmu/mpc", "controllers_fmu/lpv", "controllers_fmu/imitation",
+                             "cosim/imitation"), ("identify_full",), _imitation_full),
+    Stage("evaluate", ("fmus", "controllers_fmu", "fmu_common", "cosim/experiments.py", "cosim/master.py",
+                       "cosim/metrics.py", "cosim/plots.py", "cosim/scenario.py", "cosim/signals_gen.py"),
+          ("benchmark", "identify", "identify_full", "imitation", "imitation_full"), _evaluate),
+    Stage("speed_sweep", ("fmus", "controllers_fmu", "fmu_common", "cosim/experiments.py", "cosim/master.py",
+                          "cosim/metrics.py", "cosim/plots.py", "cosim/scenario.py"), ("evaluate",), _speed_sweep),
     Stage("tradeoff", ("fmus", "controllers_fmu", "fmu_common", "cosim/tradeoff.py", "cosim/benchmark_calibration.py",
                        "cosim/plant_calibration.py", "cosim/imitation", "cosim/experiments.py", "cosim/master.py",
                        "cosim/metrics.py", "cosim/plots.py", "cosim/paper.py", PRODUCTION_CSV),
           ("identify", "imitation"), _tradeoff),
-    Stage("report", ("cosim/reproduce.py",), ("benchmark", "identify", "imitation", "evaluate", "tradeoff"),
-          _report),
+    Stage("report", ("cosim/reproduce.py",), ("benchmark", "identify", "identify_full", "imitation",
+                                               "imitation_full", "evaluate", "speed_sweep", "tradeoff"), _report),
 )
 
 

@@ -43,10 +43,10 @@ def setup_mpc(shell: ControllerShell, model_cls: Any, core_cls: Any, artifact: s
     shell._model_choices = (path.stem, *alternatives)
     for name, default, desc in MPC_PARAMETERS:
         shell.add_parameter(name, default, desc)
-    if alternatives:
+    shell.setup_controller(core_cls(shell._model, config_from_parameters({})), Measurement, DIAGNOSTICS)
+    if alternatives:  # registered last: the value references of the other variables stay as they were
         shell.add_parameter("model", path.stem, "[-] model artifact in the resources: " + ", ".join(
             f"'{c}'" for c in shell._model_choices) + f" (default '{path.stem}', the paper's)")
-    shell.setup_controller(core_cls(shell._model, config_from_parameters({})), Measurement, DIAGNOSTICS)
 
 
 def initialize_mpc(shell: ControllerShell) -> None:

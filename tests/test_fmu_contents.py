@@ -124,7 +124,8 @@ def test_vendor_imports_renames_project_imports_only():
 
 
 def test_model_description_variables_unchanged_by_the_redesign(project_fmus):
-    """The variables of every FMU as they were before the shared layer moved (tests/data)."""
+    """The variables of every FMU as they were before the shared layer moved (tests/data), plus the
+    model and network parameters of issue 16, registered last so no value reference moved."""
     want = json.loads((Path(__file__).parent / "data" / "fmu_variables.json").read_text())
     for name, path in project_fmus.items():
         md = read_model_description(str(path))

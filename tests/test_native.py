@@ -69,8 +69,10 @@ def test_native_fmu_validates_and_carries_its_sources(native_fmu, project_fmus):
     md, ref = read_model_description(str(native_fmu)), read_model_description(str(project_fmus["ImitationMPC"]))
     sig = [(v.name, v.valueReference, v.causality, v.variability, v.type, v.start, v.description)
            for v in md.modelVariables]
+    # the same variables as the Python FMU less its ``network`` parameter (the C network is compiled in)
     assert sig == [(v.name, v.valueReference, v.causality, v.variability, v.type, v.start, v.description)
-                   for v in ref.modelVariables]
+                   for v in ref.modelVariables if v.name != "network"]
+    assert "network" in {v.name for v in ref.modelVariables}
     assert md.coSimulation.modelIdentifier == "ImitationMPCNative" and not md.coSimulation.needsExecutionTool
 
 

@@ -12,19 +12,24 @@ from cosim import experiments
 
 def test_main_job_runs_every_controller_at_both_speeds(tmp_path):
     out = tmp_path / "compare"
-    assert experiments.main(["--out", str(out), "--cycles", "200", "--executor", "inprocess"]) == 0
+    assert experiments.main(["--out", str(out), "--cycles", "200", "--transient-cycles", "250",
+                             "--executor", "inprocess"]) == 0
     table = pd.read_csv(out / "results_table.csv")
     labels = set(experiments.CONTROLLERS) | set(experiments.VARIANTS)
     assert set(table.controller) == labels
-    assert set(table.speed_rpm) == {1500, 1200}
-    assert (table.cycles == 200).all()
+    assert set(table.speed_rpm) == {"1500", "1200", experiments.TRANSIENT}
+    trans = table[table.speed_rpm == experiments.TRANSIENT]
+    assert set(trans.controller) == set(experiments.TRANSIENT_RUNS) and (trans.cycles == 250).all()
+    assert (table[table.speed_rpm != experiments.TRANSIENT].cycles == 200).all()
+    assert table.overshoot_at_fq_max_longest.map(math.isfinite).all()
     for col in ("NOx_pct", "FQ_pct", "load_error_pct", "time_ms"):
         assert table[col].map(math.isfinite).all(), col
     bm = table[table.controller == "BM"]
     assert (bm.NOx_pct == 0).all() and (bm.FQ_pct == 0).all()
     report = (out / "report.md").read_text()
     for needle in ("Results table", "Model accuracy", "Imitation accuracy", "Controller time per cycle",
-                   "bm_lmpc_lpvmpc_1500rpm.png", "lpvmpc_vs_imitation_1500rpm.png"):
+                   "bm_lmpc_lpvmpc_1500rpm.png", "lpvmpc_vs_imitation_1500rpm.png", "Transient speed and load",
+                   "bm_lmpc_lpvmpc_transient.png", "lpvmpc_vs_imitation_full_range_transient.png"):
         assert needle in report
     for png in ("bm_lmpc_lpvmpc_1500rpm.png", "bm_lmpc_lpvmpc_1200rpm.png", "lpvmpc_vs_imitation_1500rpm.png"):
         assert (out / png).stat().st_size > 10_000
@@ -41,7 +46,8 @@ def test_reproduce_quick_runs_all_stages_then_caches(tmp_path, capsys):
     for stage in reproduce.STAGES:
         assert f"[{stage.name}] done" in first, first
     assert (out / "report" / "report.md").exists()
-    for f in ("benchmark_maps.json", "svm_lpv_1500rpm.npz", "arx_1500rpm.npz", "imitation_lstm.safetensors"):
+    for f in ("benchmark_maps.json", "svm_lpv_1500rpm.npz", "arx_1500rpm.npz", "imitation_lstm.safetensors",
+              "svm_lpv_full_range.npz", "arx_full_range.npz", "imitation_lstm_full_range.safetensors"):
         assert (out / "artifacts" / f).exists(), f
     assert reproduce.main(["--quick", "--out", str(out)]) == 0
     second = capsys.readouterr().out

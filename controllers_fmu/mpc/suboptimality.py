@@ -70,12 +70,15 @@ def compare_fast_exact(
     """Run the fast LPV-MPC in closed loop and solve each cycle's OCP exactly as well.
 
     ``plant_step(x, u) -> x_next`` is the plant (e.g. :func:`.synthetic.simulate_step`
-    bound to a model); ``torque_ref_Nm`` the reference per cycle.
+    bound to a model); ``torque_ref_Nm`` the reference per cycle. A speed-scheduled model
+    (``model.exogenous``) is solved exactly on its slice at ``speed_rpm`` (``at_speed``), the
+    model the fast controller uses at that speed.
     """
     cfg = config or MpcConfig()
     fast = LpvMpc(model, cfg)
-    exact = ExactLpvMpc(model, cfg)
-    ev = fast.evaluator
+    sliced = model.at_speed(speed_rpm) if tuple(getattr(model, "exogenous", ())) else model
+    exact = ExactLpvMpc(sliced, cfg)
+    ev = LpvMpc(sliced, cfg).evaluator  # the cost is scored on the model at this speed
     x = np.asarray(x_init, dtype=float)
     jf, je, du, sf, se, it = [], [], [], [], [], []
     for r in np.asarray(torque_ref_Nm, dtype=float):
