@@ -335,8 +335,10 @@ def test_cold_start_does_not_accept_a_clipped_step(shipped):
     cmd = _fresh_step(model, MpcConfig(), x, up, ref, np.zeros(3))
     assert cmd.diagnostics["solver_status"] == 0
     j = ocp_cost(exact.cfg, exact.evaluator, np.array(x), cmd.u, np.array(up), ref, np.zeros(3))[0]
-    assert (j - j_opt) / j_opt < 1e-7
-    np.testing.assert_allclose(cmd.u, u_opt, atol=2e-3)
+    # the old method stopped 1.1e-2 above; on the refitted plant's model (issue 15) the converged move
+    # lies 2.0e-7 above (inside tol_u_frac = 1e-3 of the step test; 6e-10 with tol_u_frac = 1e-5)
+    assert (j - j_opt) / j_opt < 1e-6
+    np.testing.assert_allclose(cmd.u, u_opt, atol=1e-2)  # 0.006 mg of FQ off (the step test allows 0.07)
     # stopped short by the cap after the same 2 QPs, it says so
     cmd2 = _fresh_step(model, MpcConfig(max_iterations=2), x, up, ref, np.zeros(3))
     assert cmd2.diagnostics["iterations"] == 2 and cmd2.diagnostics["solver_status"] == 1
@@ -361,7 +363,8 @@ def test_non_convex_region_finds_the_global_minimum(shipped, point):
     one = OneStart(model, MpcConfig())
     one.u_prev, one.d = np.array(up), d.copy()
     j1 = ocp_cost(exact.cfg, exact.evaluator, np.array(x), one.step(meas(np.array(x), ref)).u, np.array(up), ref, d)[0]
-    assert (j1 - j_opt) / j_opt > 0.1
+    # 14-17 % above on the model of issue 14; 8.5 % at nox824 on the refitted plant's model (issue 15)
+    assert (j1 - j_opt) / j_opt > 0.05
 
 
 def test_frozen_scheduling_is_a_suboptimal_fixed_point(lpv):
