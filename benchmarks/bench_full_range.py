@@ -5,8 +5,9 @@ re-slicing the model when the speed moves, and the issue's targets from a compar
    (``controllers_fmu/artifacts/svm_lpv_full_range.npz``) in closed loop on that model at
    1000, 1500, 2000 and 2400 rpm, every cycle also solved by IPOPT on the model's slice at
    that speed (``controllers_fmu.mpc.suboptimality.compare_fast_exact``).
-2. Re-slicing: ``model.at_speed(n)`` plus the evaluator the controller rebuilds from it, per
-   call (it runs on every cycle in which the measured speed changed).
+2. Re-slicing, per call (it runs on every cycle in which the measured speed changed): the
+   controller's path (the kernel's weights re-scaled by the speed factors) beside a rebuild
+   (``model.at_speed(n)`` and a new evaluator).
 3. Targets (``--table`` a ``results_table.csv`` of ``python -m cosim compare`` with the
    full-range controllers, default ``results/compare``; ``--speed-table`` another one, e.g.
    the reproduce run's speed sweep): the full-range LPV-MPC's load error within 1 pp of BM's,
@@ -57,14 +58,20 @@ def exactness(model: SvmLpvModel, cycles: int, seed: int) -> None:
               f"{int(s['exact_nonzero_status'])}")
 
 
-def reslice_cost(model: SvmLpvModel, n_calls: int = 2000) -> float:
+def reslice_cost(model: SvmLpvModel, n_calls: int = 2000) -> tuple[float, float]:
+    """Median µs per call: (the controller's path, ``u_kernel().scaled(exogenous_factors)``;
+    a full rebuild, ``at_speed`` + a new evaluator)."""
     speeds = np.linspace(1000.0, 2500.0, n_calls)
-    t = []
+    base = model.u_kernel()
+    fast, full = [], []
     for n in speeds:
         t0 = time.perf_counter()
+        base.scaled(model.exogenous_factors((float(n),)))
+        t1 = time.perf_counter()
         ModelEvaluator(model.at_speed(float(n)), check_kernel=False)
-        t.append(time.perf_counter() - t0)
-    return float(np.median(t) * 1e6)
+        full.append(time.perf_counter() - t1)
+        fast.append(t1 - t0)
+    return float(np.median(fast) * 1e6), float(np.median(full) * 1e6)
 
 
 def table_targets(path: Path, keys: list[str] | None = None) -> list[Target]:
@@ -114,7 +121,9 @@ def main(argv: list[str] | None = None) -> int:
           f"[FQ, SOI, VGT, speed], speed range {[float(v[0]) for v in model.exogenous_range()]}")
     print("fast LPV-MPC vs IPOPT on the model's slice at each speed (closed loop on the model):")
     exactness(model, args.cycles, args.seed)
-    print(f"re-slicing at a new speed (at_speed + evaluator): median {reslice_cost(model):.1f} µs per call")
+    fast, full = reslice_cost(model)
+    print(f"re-slicing at a new speed: median {fast:.1f} µs per call as the controller does it (weights "
+          f"re-scaled), {full:.1f} µs as a rebuild (at_speed + evaluator)")
     targets = nrmse_targets(args.artifacts)
     for path in (args.table, args.speed_table):
         if path is not None and path.exists():

@@ -131,6 +131,21 @@ class RbfKernel:
     def n_centers(self) -> int:
         return self.centers.shape[0]
 
+    def scaled(self, f: np.ndarray) -> RbfKernel:
+        """The kernel form with W_j replaced by f_j W_j (same centres): a copy that shares the
+        centre-only arrays, a few multiplications instead of a rebuild (the speed slice of a
+        speed-scheduled model, :meth:`..svm.SvmLpvModel.at_exogenous`)."""
+        f = np.asarray(f, dtype=float).reshape(-1)
+        if f.shape != (self.centers.shape[0],):
+            raise ValueError(f"need one factor per centre ({self.centers.shape[0]}), got {f.shape}")
+        new = object.__new__(RbfKernel)
+        new.__dict__.update(self.__dict__)
+        new.w = self.w * f[:, None]
+        new._wt = self._wt * f
+        new._ww1 = self._ww1 * f
+        new._phi = np.ones_like(self._phi)  # the one buffer that is written: not shared
+        return new
+
     # ------------------------------------------------------------------ one point, fast
     def _k(self, vals: Sequence[float], idx: list[tuple[int, float, float]]) -> tuple[np.ndarray, list[float]]:
         """(k, ps) from one product, -||ps - c_j||²/(2σ) = E_j · [ps, ||ps||², 1], with

@@ -186,23 +186,36 @@ class SvmLpvModel:
             raise ValueError("model metadata lacks the training range of its exogenous signals")
         return lo, hi
 
+    def exogenous_factors(self, values: np.ndarray | list[float] | tuple[float, ...]) -> np.ndarray:
+        """f_j = exp(-Σ_e (ps_e - c_je)² / (2σ)) per centre at fixed exogenous values (module doc)."""
+        w = np.asarray(values, float).reshape(-1)
+        if w.size != len(self.exogenous) or not np.all(np.isfinite(w)):
+            raise ValueError(f"need {len(self.exogenous)} finite exogenous values {self.exogenous}, got {values!r}")
+        exo = self.p_index >= N_U
+        ps = (w[self.p_index[exo] - N_U] - self.p_offset[exo]) / self.p_scale[exo]
+        d = self.centers[:, exo] - ps
+        return np.exp(-(d * d).sum(1) / (2.0 * self.sigma))
+
+    def u_kernel(self) -> RbfKernel:
+        """The kernel over the u-columns of the centres with the unscaled weights: with
+        ``.scaled(exogenous_factors(w))`` it is the kernel of ``at_exogenous(w)`` (the MPC's
+        per-cycle re-slicing, without rebuilding a model)."""
+        keep = self.p_index < N_U
+        return RbfKernel(self.centers[:, keep], self.sigma, self.p_offset[keep], self.p_scale[keep],
+                         self.p_index[keep], np.hstack([self.WA, self.WB, self.Wc]))
+
     def at_exogenous(self, values: np.ndarray | list[float] | tuple[float, ...]) -> SvmLpvModel:
         """The exact model at fixed exogenous values (e.g. ``[speed_rpm]``), scheduled on u alone.
 
-        k_j(p) = k_j(p_u) f_j with f_j = exp(-Σ_e (ps_e - c_je)² / (2σ)) (module doc), so the
+        k_j(p) = k_j(p_u) f_j with f_j from :meth:`exogenous_factors` (module doc), so the
         returned model has the u-columns of the centres and the weights W_j f_j. A model without
         exogenous scheduling is returned as it is.
         """
         if not self.exogenous:
             return self
-        w = np.asarray(values, float).reshape(-1)
-        if w.size != len(self.exogenous) or not np.all(np.isfinite(w)):
-            raise ValueError(f"need {len(self.exogenous)} finite exogenous values {self.exogenous}, got {values!r}")
+        f = self.exogenous_factors(values)[:, None]
         keep = self.p_index < N_U
-        exo = ~keep
-        ps = (w[self.p_index[exo] - N_U] - self.p_offset[exo]) / self.p_scale[exo]
-        d = self.centers[:, exo] - ps
-        f = np.exp(-(d * d).sum(1) / (2.0 * self.sigma))[:, None]
+        w = np.asarray(values, float).reshape(-1)
         meta = {**self.meta, "exogenous": [], "exogenous_values": dict(zip(self.exogenous, w.tolist(), strict=True))}
         return SvmLpvModel(self.centers[:, keep], self.sigma, self.p_offset[keep], self.p_scale[keep],
                            self.p_index[keep], self.WA * f, self.WB * f, self.Wc * f, meta)

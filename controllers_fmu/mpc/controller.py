@@ -129,8 +129,8 @@ class LpvMpc:
     def __init__(self, model: Any, config: MpcConfig | None = None, qp_solver: QpSolver | None = None) -> None:
         self.cfg = config or MpcConfig()
         #: the model as given; for a speed-scheduled model (``model.exogenous == ("speed_rpm",)``)
-        #: ``self.model`` is its exact slice at the measured speed (``at_speed``), renewed when the
-        #: speed changes, the speed clamped to the model's training range
+        #: the evaluator's kernel is its exact slice at the measured speed, the speed clamped to the
+        #: model's training range, re-scaled when the speed changes (``RbfKernel.scaled``)
         self.full_model = model
         self._speed_range: tuple[float, float] | None = None
         self._speed = math.nan
@@ -138,8 +138,9 @@ class LpvMpc:
             lo, hi = model.exogenous_range()
             self._speed_range = (float(lo[0]), float(hi[0]))
             self._speed = min(max(1500.0, self._speed_range[0]), self._speed_range[1])
+            self._u_kernel = model.u_kernel()
             model = model.at_speed(self._speed)
-        self.model = model
+        self._model = model
         self.evaluator = ModelEvaluator(model)
         c = self.cfg
         self._sqp = fastpath.ScalarQp(c.w_torque, c.w_nox, c.w_fuel, c.w_du, c.w_slack_quadratic, c.w_slack_linear,
@@ -296,9 +297,17 @@ class LpvMpc:
             return
         tb = time.perf_counter_ns()
         self._speed = n
-        self.model = self.full_model.at_speed(n)
-        self.evaluator = ModelEvaluator(self.model, check_kernel=False)
+        self._model = None
+        self.evaluator.kernel = self._u_kernel.scaled(self.full_model.exogenous_factors((n,)))
         tm[0] += time.perf_counter_ns() - tb
+
+    @property
+    def model(self) -> Any:
+        """The model the controller predicts with: the model given or, for a speed-scheduled one,
+        its slice at the last measured speed (clamped to the training range)."""
+        if self._model is None:
+            self._model = self.full_model.at_speed(self._speed)
+        return self._model
 
     def _globalise(self, run: _Run, x0l: list[float], tref: float, upl: list[float],
                    tm: list[int]) -> tuple[_Run, int]:

@@ -76,7 +76,10 @@ def compare_fast_exact(
     """
     cfg = config or MpcConfig()
     fast = LpvMpc(model, cfg)
-    sliced = model.at_speed(speed_rpm) if tuple(getattr(model, "exogenous", ())) else model
+    sliced = model
+    if tuple(getattr(model, "exogenous", ())):  # the fast controller's slice: speed clamped to the training range
+        lo, hi = (float(v[0]) for v in model.exogenous_range())
+        sliced = model.at_speed(min(max(speed_rpm, lo), hi))
     exact = ExactLpvMpc(sliced, cfg)
     ev = LpvMpc(sliced, cfg).evaluator  # the cost is scored on the model at this speed
     x = np.asarray(x_init, dtype=float)
