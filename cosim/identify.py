@@ -170,53 +170,45 @@ def fig_compare(t: np.ndarray, X: np.ndarray, Xa: np.ndarray, Xs: np.ndarray, U:
     plt.close(fig)
 
 
-def fig_a_matrix(model: SvmLpvModel, vgt: float, path: Path, n: int = 41) -> None:
+def _a_grid_figure(A: np.ndarray, X: np.ndarray, Y: np.ndarray, ylabel: str, title: str, path: Path) -> None:
+    """The nine elements of A (T, 3, 3) over a grid X × Y (x: FQ [mg]) as colour maps."""
     plt = _plt()
+    fig, axes = plt.subplots(3, 3, figsize=(11, 9))
+    for i in range(3):
+        for j in range(3):
+            ax = axes[i, j]
+            im = ax.pcolormesh(X, Y, A[:, i, j].reshape(X.shape), shading="auto", cmap="viridis")
+            fig.colorbar(im, ax=ax)
+            ax.set_title(f"A[{i + 1},{j + 1}]  ({STATE_NAMES[i]} <- {STATE_NAMES[j]})", fontsize=8)
+            if i == 2:
+                ax.set_xlabel("FQ [mg]")
+            if j == 0:
+                ax.set_ylabel(ylabel)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def fig_a_matrix(model: SvmLpvModel, vgt: float, path: Path, n: int = 41) -> None:
+    """A(p) elements over FQ × SOI (the paper's scheduling inputs) at one VGT position."""
     lo_f, hi_f = CONSTRAINTS["fuel_mg"]
     lo_s, hi_s = CONSTRAINTS["soi_deg_atdc"]
     F, S = np.meshgrid(np.linspace(lo_f, hi_f, n), np.linspace(lo_s, hi_s, n))
     U = np.column_stack([F.ravel(), S.ravel(), np.full(F.size, vgt)])
     A, _, _ = model.matrices_batch(model.scheduling_batch(U))
-    fig, axes = plt.subplots(3, 3, figsize=(11, 9))
-    for i in range(3):
-        for j in range(3):
-            ax = axes[i, j]
-            im = ax.pcolormesh(F, S, A[:, i, j].reshape(F.shape), shading="auto", cmap="viridis")
-            fig.colorbar(im, ax=ax)
-            ax.set_title(f"A[{i + 1},{j + 1}]  ({STATE_NAMES[i]} <- {STATE_NAMES[j]})", fontsize=8)
-            if i == 2:
-                ax.set_xlabel("FQ [mg]")
-            if j == 0:
-                ax.set_ylabel("SOI [CAD aTDC]")
-    fig.suptitle("SVM-LPV A(p) elements over the scheduling inputs (physical units)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _a_grid_figure(A, F, S, "SOI [CAD aTDC]", "SVM-LPV A(p) elements over the scheduling inputs (physical units)", path)
 
 
 def fig_a_matrix_speed(model: SvmLpvModel, soi: float, path: Path, n: int = 41) -> None:
-    """A(p) elements of a speed-scheduled model over FQ x speed at one SOI."""
-    plt = _plt()
+    """A(p) elements of a speed-scheduled model over FQ × speed at one SOI."""
     lo_f, hi_f = CONSTRAINTS["fuel_mg"]
     lo_n, hi_n = (float(v[0]) for v in model.exogenous_range())
     F, N = np.meshgrid(np.linspace(lo_f, hi_f, n), np.linspace(lo_n, hi_n, n))
     U = np.column_stack([F.ravel(), np.full(F.size, soi), np.full(F.size, 85.0), N.ravel()])
     A, _, _ = model.matrices_batch(model.scheduling_batch(U))
-    fig, axes = plt.subplots(3, 3, figsize=(11, 9))
-    for i in range(3):
-        for j in range(3):
-            ax = axes[i, j]
-            im = ax.pcolormesh(F, N, A[:, i, j].reshape(F.shape), shading="auto", cmap="viridis")
-            fig.colorbar(im, ax=ax)
-            ax.set_title(f"A[{i + 1},{j + 1}]  ({STATE_NAMES[i]} <- {STATE_NAMES[j]})", fontsize=8)
-            if i == 2:
-                ax.set_xlabel("FQ [mg]")
-            if j == 0:
-                ax.set_ylabel("speed [rpm]")
-    fig.suptitle(f"Full-range SVM-LPV A(p) over FQ and speed at SOI {soi:g} CAD aTDC (physical units)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _a_grid_figure(A, F, N, "speed [rpm]",
+                   f"Full-range SVM-LPV A(p) over FQ and speed at SOI {soi:g} CAD aTDC (physical units)", path)
 
 
 # --------------------------------------------------------------------------- main

@@ -15,6 +15,16 @@ import pandas as pd
 from fmu_common.signals import CONSTRAINTS
 
 
+def _check_levels(n_cycles: int, lo: float, hi: float, hold_min: int, hold_max: int) -> None:
+    """The argument checks shared by the random level generators."""
+    if n_cycles <= 0:
+        raise ValueError(f"n_cycles must be positive, got {n_cycles}")
+    if not (hold_min >= 1 and hold_max >= hold_min):
+        raise ValueError(f"need 1 <= hold_min <= hold_max, got {hold_min}, {hold_max}")
+    if not hi >= lo:
+        raise ValueError(f"need lo <= hi, got {lo}, {hi}")
+
+
 def random_steps(
     n_cycles: int,
     seed: int,
@@ -29,12 +39,7 @@ def random_steps(
 
     ``initial`` fixes the first level (e.g. to start from a settled point).
     """
-    if n_cycles <= 0:
-        raise ValueError(f"n_cycles must be positive, got {n_cycles}")
-    if not (hold_min >= 1 and hold_max >= hold_min):
-        raise ValueError(f"need 1 <= hold_min <= hold_max, got {hold_min}, {hold_max}")
-    if not hi >= lo:
-        raise ValueError(f"need lo <= hi, got {lo}, {hi}")
+    _check_levels(n_cycles, lo, hi, hold_min, hold_max)
     rng = np.random.default_rng(seed)
     out = np.empty(n_cycles)
     k = 0
@@ -64,13 +69,9 @@ def random_ramps(
 
     ``initial`` fixes the first level. The ramp ends on the next level exactly.
     """
-    if n_cycles <= 0:
-        raise ValueError(f"n_cycles must be positive, got {n_cycles}")
-    if not (hold_min >= 1 and hold_max >= hold_min and ramp_min >= 1 and ramp_max >= ramp_min):
-        raise ValueError(f"need 1 <= hold_min <= hold_max and 1 <= ramp_min <= ramp_max, got "
-                         f"{hold_min}, {hold_max}, {ramp_min}, {ramp_max}")
-    if not hi >= lo:
-        raise ValueError(f"need lo <= hi, got {lo}, {hi}")
+    _check_levels(n_cycles, lo, hi, hold_min, hold_max)
+    if not (ramp_min >= 1 and ramp_max >= ramp_min):
+        raise ValueError(f"need 1 <= ramp_min <= ramp_max, got {ramp_min}, {ramp_max}")
     rng = np.random.default_rng(seed)
     out = np.empty(n_cycles)
     level = float(initial) if initial is not None else float(rng.uniform(lo, hi))
