@@ -246,7 +246,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--source", choices=["fmu", "synthetic"], default="fmu", help="data source (default fmu)")
     ap.add_argument("--speed-rpm", type=float, default=1500.0)
     ap.add_argument("--seed", type=int, default=2022, help="seed of everything (data: seed, seed+1, seed+2)")
-    ap.add_argument("--train-cycles", type=int, default=3000)
+    ap.add_argument("--train-cycles", type=int, default=None,
+                    help="training cycles (default 3000; 6000 with --full-range: the map needs more data)")
     ap.add_argument("--val-cycles", type=int, default=800)
     ap.add_argument("--test-cycles", type=int, default=800)
     ap.add_argument("--warmup", type=int, default=20, help="cycles dropped at the start of each run")
@@ -278,6 +279,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     a = build_parser().parse_args(argv)
+    if a.train_cycles is None:
+        a.train_cycles = 6000 if a.full_range else 3000
     if a.quick:
         a.train_cycles, a.val_cycles, a.test_cycles = min(a.train_cycles, 600), min(a.val_cycles, 200), min(a.test_cycles, 200)
         a.trials = min(a.trials, 8)
@@ -293,8 +296,6 @@ def main(argv: list[str] | None = None) -> int:
     speed_signal = FULL_RANGE_SPEED if a.full_range else None
     if a.p_index is None:
         a.p_index = [0, 1, 3] if a.full_range else [0, 1]
-    if a.full_range and a.train_cycles == 3000 and "--train-cycles" not in argv:
-        a.train_cycles = 6000  # the map needs more data than one speed
     t_all = time.perf_counter()
     timing: dict[str, float] = {}
     provenance = {"command": provenance_command("python -m cosim identify", argv), "seed": a.seed,
