@@ -16,7 +16,13 @@ re-slicing the model when the speed moves, and the issue's targets from a compar
    the full-range model's NRMSE at 2400 rpm no worse than the 1500 rpm model's at 1500 rpm
    plus 2 points (from the artifacts' provenance).
 
-    python benchmarks/bench_full_range.py [--cycles 150] [--table PATH] [--speed-table PATH] [--check]
+4. ``--weight-study``: why the load-error target is missed at low speed. The full-range
+   LPV-MPC in closed loop with EnginePlant.fmu at 1000 and 1200 rpm (the compare's reference,
+   1200 cycles) at the default weights, without the NOx term (w_nox = 0) and with 2x and 4x
+   the torque weight, against BM: load error, NOx, fuel, mean torque offset, cycles > 500 ppm.
+
+    python benchmarks/bench_full_range.py [--cycles 150] [--table PATH] [--speed-table PATH]
+                                          [--weight-study] [--check]
 """
 
 from __future__ import annotations
@@ -74,6 +80,37 @@ def reslice_cost(model: SvmLpvModel, n_calls: int = 2000) -> tuple[float, float]
     return float(np.median(fast) * 1e6), float(np.median(full) * 1e6)
 
 
+def weight_study(speeds: tuple[float, ...] = (1000.0, 1200.0)) -> None:
+    from cosim.build import ensure_built
+    from cosim.experiments import N_CYCLES, UNSEEN_SEED
+    from cosim.master import simulate
+    from cosim.metrics import summary
+    from cosim.scenario import closed_loop
+
+    fmus = {k: str(v) for k, v in ensure_built(["EnginePlant", "LpvMPC", "BenchmarkECU"]).items()}
+    w_t = MpcConfig().w_torque
+    studies = (("default weights", {}), ("w_nox = 0", {"w_nox": 0.0}), ("2x w_torque", {"w_torque": 2 * w_t}),
+               ("4x w_torque", {"w_torque": 4 * w_t}))
+    print("full-range LPV-MPC vs BM at low speed (load error pp, NOx %, fuel %, mean T - T_ref, cycles > 500 ppm):")
+    def run(fmu: str, n: float, params: dict) -> object:
+        res = simulate(closed_loop(fmus[fmu], n, N_CYCLES, UNSEEN_SEED, plant=fmus["EnginePlant"],
+                                   controller_parameters=params))
+        if not res.ok:
+            raise RuntimeError(res.error)
+        return res.data
+
+    for n in speeds:
+        bm = summary(run("BenchmarkECU", n, {}))
+        for label, params in studies:
+            d = run("LpvMPC", n, {"model": "svm_lpv_full_range", **params})
+            m = summary(d)
+            off = float(np.mean(d["plant.torque_Nm"] - d["ref.torque_ref_Nm"]))
+            print(f"  {n:6.0f} rpm, {label:16s}: load {m['load_error_pct'] - bm['load_error_pct']:+.2f} pp, NOx "
+                  f"{100 * (m['cum_nox_ppm_s'] / bm['cum_nox_ppm_s'] - 1):+.1f} %, fuel "
+                  f"{100 * (m['cum_fuel_mg'] / bm['cum_fuel_mg'] - 1):+.1f} %, mean T - T_ref {off:+.2f} N*m, "
+                  f"> 500 ppm {m['nox_violations']} (BM {bm['nox_violations']})")
+
+
 def table_targets(path: Path, keys: list[str] | None = None) -> list[Target]:
     import pandas as pd
 
@@ -114,6 +151,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--artifacts", type=Path, default=ART)
     ap.add_argument("--table", type=Path, default=ROOT / "results" / "compare" / "results_table.csv")
     ap.add_argument("--speed-table", type=Path, default=None, help="a second results table (e.g. a speed sweep)")
+    ap.add_argument("--weight-study", action="store_true",
+                    help="closed loops at 1000 and 1200 rpm with other weights (why the low-speed target is missed)")
     add_check_options(ap)
     args = ap.parse_args(argv)
     model = SvmLpvModel.load(args.artifacts / "svm_lpv_full_range.npz")
@@ -124,6 +163,8 @@ def main(argv: list[str] | None = None) -> int:
     fast, full = reslice_cost(model)
     print(f"re-slicing at a new speed: median {fast:.1f} µs per call as the controller does it (weights "
           f"re-scaled), {full:.1f} µs as a rebuild (at_speed + evaluator)")
+    if args.weight_study:
+        weight_study()
     targets = nrmse_targets(args.artifacts)
     for path in (args.table, args.speed_table):
         if path is not None and path.exists():
