@@ -37,15 +37,16 @@ CONTROLLERS: dict[str, str] = {
     "Imitative LPV-MPC": "ImitationMPC",
     "Imitative LPV-MPC (C)": "ImitationMPCNative",
 }
-#: Extra runs shown beside the main four: label -> (FMU, parameters). The README argues the
-#: default weights from these rows: the paper's fuel weight taken literally (raw units), and
-#: the alternative of raising the torque weight instead of lowering the fuel weight.
 #: The full-range controllers (issue 16): the LPV-MPC on the SVM-LPV model with speed in its
 #: scheduling vector, and the imitation network trained on that LPV-MPC.
 FULL_RANGE: dict[str, tuple[str, dict[str, Any]]] = {
     "LPV-MPC (full range)": ("LpvMPC", {"model": "svm_lpv_full_range"}),
     "Imitative LPV-MPC (full range)": ("ImitationMPC", {"network": "imitation_lstm_full_range"}),
 }
+#: Extra runs shown beside the main four: label -> (FMU, parameters). The README argues the
+#: default weights from these rows: the paper's fuel weight taken literally (raw units), and
+#: the alternative of raising the torque weight instead of lowering the fuel weight; then the
+#: full-range controllers.
 VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "LPV-MPC, paper w_fuel=0.06": ("LpvMPC", {"w_fuel": 0.06}),
     "LPV-MPC, paper w_fuel=0.06, w_T=1.0": ("LpvMPC", {"w_fuel": 0.06, "w_torque": 1.0}),
@@ -128,9 +129,15 @@ def run_comparison(
         out[TRANSIENT] = {}
     for (s, label, _), res in zip(jobs, results, strict=True):
         if res.error:
-            print(f"warning: {label} at {s:.0f} rpm stopped early: {res.error}", file=sys.stderr)
+            where = s if isinstance(s, str) else f"{s:.0f} rpm"
+            print(f"warning: {label} at {where} stopped early: {res.error}", file=sys.stderr)
         out[s][label] = res
     return out
+
+
+def _speed_key(speed: float | str) -> int | str:
+    """The table's speed_rpm entry: the speed as an integer, or the scenario name (``"transient"``)."""
+    return speed if isinstance(speed, str) else int(speed)
 
 
 def _slug(label: str, speed: float | str) -> str:
@@ -148,7 +155,7 @@ def results_table(runs: dict[float, dict[str, Any]]) -> pd.DataFrame:
             rel = relative_to_benchmark(m, bm)
             paper = PAPER_TABLE.get(s, {}).get(label, (np.nan,) * 4)
             rows.append({
-                "speed_rpm": s if isinstance(s, str) else int(s), "controller": label,
+                "speed_rpm": _speed_key(s), "controller": label,
                 "NOx_pct": rel["nox_pct"], "paper_NOx_pct": paper[0],
                 "FQ_pct": rel["fq_pct"], "paper_FQ_pct": paper[1],
                 "load_error_pct": rel["load_error_pct"], "paper_load_error_pct": paper[2],
@@ -172,13 +179,13 @@ def timing_table(runs: dict[float, dict[str, Any]]) -> pd.DataFrame:
             x = res.data["ctrl.dostep_ms"].to_numpy()
             core = res.data.get("ctrl.solve_time_ms")
             core = core.to_numpy() if core is not None else np.full(1, np.nan)
-            rows.append({"speed_rpm": s if isinstance(s, str) else int(s), "controller": label, "median_ms": float(np.median(x)),
+            rows.append({"speed_rpm": _speed_key(s), "controller": label, "median_ms": float(np.median(x)),
                          "p99_ms": float(np.percentile(x, 99)), "mean_ms": float(np.mean(x)),
                          "core_median_ms": float(np.median(core)), "core_p99_ms": float(np.percentile(core, 99)),
                          "core_mean_ms": float(np.mean(core))})
     df = pd.DataFrame(rows)
     for s in runs:
-        sel = df["speed_rpm"] == (s if isinstance(s, str) else int(s))
+        sel = df["speed_rpm"] == _speed_key(s)
         lpv = df[sel & (df.controller == "LPV-MPC")]
         if len(lpv):  # every controller's speed-up over the LPV-MPC (ratios of means)
             df.loc[sel, "speedup_vs_lpv_mpc"] = float(lpv.mean_ms.iloc[0]) / df.loc[sel, "mean_ms"]
