@@ -17,9 +17,10 @@ Alignment (see :mod:`cosim.excitation`): row k holds the inputs applied
 during cycle k and the outputs measured at its end, so the transition pairs
 are x(k) = y[k-1], u(k) = u[k], x(k+1) = y[k].
 
-Timing: on a busy 2-core machine multithreaded OpenBLAS can slow the small
-LAPACK calls of the search twentyfold; ``OPENBLAS_NUM_THREADS=1`` avoids it
-(the environment setting is recorded in the provenance).
+Timing and determinism: on a busy 2-core machine multithreaded OpenBLAS can slow the
+small LAPACK calls of the search twentyfold, and the ill-conditioned Nyström solve gives
+thread-count-dependent weights; :func:`main` pins the BLAS to one thread (threadpoolctl),
+so a run is bit-identical whatever ``OPENBLAS_NUM_THREADS`` says (recorded in the provenance).
 
 Outputs: models in ``--artifacts`` (default ``controllers_fmu/artifacts``;
 ``--quick`` defaults to ``<out>/artifacts`` so a quick run never overwrites
@@ -277,7 +278,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+    """Run the identification with the BLAS pinned to one thread.
+
+    The Nyström solve at the optimum is ill-conditioned (σ of tens in scaled units): measured,
+    the same data, seed and hyperparameters gave weights differing by up to 24 in Wc with a
+    multithreaded OpenBLAS, and bit-identical models with one thread. One thread is also the
+    fast setting on a busy machine (module doc). ``threadpoolctl`` sets it for this call only.
+    """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _main(list(sys.argv[1:] if argv is None else argv))
+
+
+def _main(argv: list[str]) -> int:
     a = build_parser().parse_args(argv)
     if a.train_cycles is None:
         a.train_cycles = 6000 if a.full_range else 3000
