@@ -4,7 +4,7 @@ controllers at 1500 and 1200 rpm on the shipped artifacts, against ``tests/data/
 Regenerate it (after a change that is meant to move the numbers, e.g. a new plant or new
 artifacts) with::
 
-    python -m cosim compare --cycles 300 --no-variants --executor inprocess --out results/golden
+    python -m cosim compare --cycles 300 --no-variants --transient-cycles 0 --executor inprocess --out results/golden
     python tests/test_golden.py results/golden/results_table.csv
 
 Tolerances: the run is deterministic (noise off, fixed seed), so the numbers agree to
