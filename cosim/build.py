@@ -15,9 +15,10 @@ do. So the same files import and run from source, and in every FMU.
 The FMU's linux64 binary is our own native loader (``fmu_common/native/fmu_loader.c``,
 compiled here with the system C compiler); pythonfmu's export library sits beside
 it as ``<name>_pythonfmu.so`` and the loader forwards every fmi2 call to it. The
-loader finds the Python recorded in ``resources/python_runtime.cfg`` (the Python
-that ran this build) when the host has no interpreter, so C hosts need no
-``LD_PRELOAD``/``PYTHONPATH``; ``IMPC_FMU_PYTHON`` overrides it. Without a C
+loader finds a Python when the host has no interpreter (``IMPC_FMU_PYTHON``, the
+Python that ran this build as recorded in ``resources/python_runtime.cfg``, then
+``python3.11``/``python3`` on PATH: docs/python-fmus.md), so C hosts need no
+``LD_PRELOAD``/``PYTHONPATH``. Without a C
 compiler the build says so and keeps pythonfmu's binary (which then needs
 ``LD_PRELOAD`` in C hosts). The loader's source is in the FMU's ``sources/``.
 ModelStructure declares that no output depends directly on an input (outputs
@@ -136,7 +137,7 @@ def input_hash(spec: FmuSpec, artifact_dir: Path | None = None) -> str:
     import pythonfmu
 
     h = hashlib.sha256(repr(spec).encode() + pythonfmu.__version__.encode())
-    h.update(python_runtime().encode())  # the Python the loader will start
+    h.update(python_runtime(spec.requirements).encode())  # the loader's hint, with the requirements' versions
     h.update(repr(c_compiler()).encode())
     for f in _inputs(spec, artifact_dir):
         h.update(str(f.relative_to(REPO) if f.is_relative_to(REPO) else f.name).encode())
@@ -144,12 +145,13 @@ def input_hash(spec: FmuSpec, artifact_dir: Path | None = None) -> str:
     return h.hexdigest()
 
 
-def python_runtime() -> str:
-    """``resources/python_runtime.cfg``: this Python, as the native loader reads it."""
+def python_runtime(requirements: tuple[str, ...] = ()) -> str:
+    """``resources/python_runtime.cfg``: this Python and its versions of ``requirements``, a hint
+    for the native loader."""
     spec = importlib.util.spec_from_file_location("_impc_python_runtime", RUNTIME_SCRIPT)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    return "# the Python this FMU was built against (python -m cosim build)\n" + mod.describe()
+    return mod.build_record(requirements)
 
 
 def c_compiler() -> str | None:
@@ -267,7 +269,7 @@ def build_fmu(spec: FmuSpec, dest: Path = DEFAULT_DEST, force: bool = False,
         req = stage / "requirements.txt"
         req.write_text("\n".join(spec.requirements) + "\n")
         runtime = stage / "python_runtime.cfg"
-        runtime.write_text(python_runtime())
+        runtime.write_text(python_runtime(spec.requirements))
         shutil.copy2(RUNTIME_SCRIPT, stage / RUNTIME_SCRIPT.name)
         extras += [runtime, stage / RUNTIME_SCRIPT.name]
         info = stage / "build_info.json"

@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import os
 import shutil
+import site
 import subprocess
 import sys
 import textwrap
 import zipfile
+from importlib.metadata import version
 from pathlib import Path
 
 import pytest
@@ -99,7 +101,26 @@ def test_the_binary_is_our_loader_and_carries_its_sources(unpacked):
             Path(__file__).parents[1] / "fmu_common" / "native" / "fmu_loader.c").read_bytes()
         assert "fmu_loader.c" in (where / "sources" / "buildDescription.xml").read_text()
         cfg = (where / "resources" / "python_runtime.cfg").read_text()
-        assert "version=3.11" in cfg and "libpython=" in cfg and "home=" in cfg and "site=" in cfg
+        # a hint only: the building Python and its versions of the requirements, no library paths
+        assert "version=3.11" in cfg and f"executable={sys.executable}" in cfg, cfg
+        assert "libpython=" not in cfg and "home=" not in cfg and "site=" not in cfg, cfg
+        assert [f"requirement={r}=={version(r)}" for r in SPECS[name].requirements] == [
+            line for line in cfg.splitlines() if line.startswith("requirement=")]
+
+
+def test_the_only_build_machine_path_in_an_fmu_is_the_hint(unpacked):
+    """No file of an FMU holds the repository's, the venv's or the base Python's path, except
+    the hint line ``executable=`` of python_runtime.cfg (which the loader can do without)."""
+    needles = {str(Path(__file__).resolve().parents[1]), sys.prefix, sys.base_prefix} - {"/", "/usr", "/usr/local"}
+    for name, where in unpacked.items():
+        for f in where.rglob("*"):
+            if not f.is_file():
+                continue
+            data = f.read_bytes()
+            if f.name == "python_runtime.cfg":
+                data = b"".join(line for line in data.splitlines(keepends=True) if not line.startswith(b"executable="))
+            hits = [n for n in needles if n.encode() in data]
+            assert not hits, (name, f.relative_to(where), hits)
 
 
 def test_python_host_fuzz_then_exit_without_free(project_fmus):
@@ -170,28 +191,101 @@ def test_python_host_without_daqp_refuses_to_instantiate(project_fmus, name):
     assert "daqp" in r.stdout + r.stderr and "requirements.txt" in r.stdout + r.stderr
 
 
-def test_c_host_with_a_python_lacking_numpy_fails_loudly(chost, unpacked, tmp_path):
-    """IMPC_FMU_PYTHON names a bare virtual environment (no numpy): instantiation fails, the
-    log names numpy, the host exits by itself (status 3 from chost), no crash."""
-    venv = tmp_path / "bare"
+def _moved(unpacked: dict[str, Path], name: str, dest: Path, recorded: str = "/nonexistent/build-machine/bin/python") -> Path:
+    """A copy of the unpacked FMU whose recorded Python (the build's hint) is ``recorded``."""
+    where = dest / f"moved_{name}"
+    shutil.copytree(unpacked[name], where)
+    cfg = where / "resources" / "python_runtime.cfg"
+    cfg.write_text("".join(f"executable={recorded}\n" if line.startswith("executable=") else line
+                           for line in cfg.read_text().splitlines(keepends=True)))
+    return where
+
+
+@pytest.fixture(scope="module")
+def other_venv(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A second virtual environment, at another path, that sees this one's packages through a
+    ``.pth`` file: another interpreter path with the FMUs' requirements."""
+    venv = tmp_path_factory.mktemp("other") / "venv"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True)
-    for name in ("EnginePlant", "LpvMPC"):
-        r = _run_chost(chost, unpacked[name], name, env={"IMPC_FMU_PYTHON": str(venv / "bin" / "python")})
-        assert r.returncode == 3, (r.returncode, r.stderr[-2000:])
-        assert "numpy" in r.stderr, r.stderr[-2000:]
+    (venv / "lib" / "python3.11" / "site-packages" / "first.pth").write_text(
+        "\n".join(p for p in site.getsitepackages() if Path(p).is_dir()) + "\n")
+    return venv
 
 
-def test_c_host_with_an_unusable_override_fails_loudly(chost, unpacked):
-    r = _run_chost(chost, unpacked["EnginePlant"], "EnginePlant", env={"IMPC_FMU_PYTHON": "/nonexistent/python3"})
-    assert r.returncode == 3
-    assert "IMPC_FMU_PYTHON" in r.stderr and "cannot be run" in r.stderr
+@pytest.fixture(scope="module")
+def bare_venv(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A virtual environment without the FMUs' requirements (no numpy)."""
+    venv = tmp_path_factory.mktemp("bare") / "venv"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True)
+    return venv
 
 
-def test_override_python_is_used(chost, unpacked):
-    """IMPC_FMU_PYTHON = this test's Python: the FMU runs on it (the way to move an FMU)."""
-    r = _run_chost(chost, unpacked["EnginePlant"], "EnginePlant", steps=5,
-                   env={"IMPC_FMU_PYTHON": sys.executable})
-    assert r.returncode == 0, r.stderr[-2000:]
+@pytest.mark.parametrize("name", [n if n in ("EnginePlant", "LinearMPC") else pytest.param(n, marks=pytest.mark.slow)
+                                  for n in NAMES])
+def test_moved_fmu_runs_on_another_venvs_python_found_on_path(chost, unpacked, other_venv, tmp_path, name):
+    """The FMU as on another machine: the Python that built it is gone (stale hint), the
+    environment is empty but for a PATH to another venv's python. The loader finds
+    ``python3.11`` there, says so, and the outputs equal fmpy's on the unmoved FMU."""
+    where = _moved(unpacked, name, tmp_path)
+    vrs = _real_outputs(read_model_description(str(where / "modelDescription.xml")))
+    r = _run_chost(chost, where, name, vrs=vrs, env={"PATH": str(other_venv / "bin")})
+    assert r.returncode == 0, (r.returncode, r.stderr[-3000:])
+    assert f"running on Python {other_venv}/bin/python3.11 (python3.11 on PATH)" in r.stderr, r.stderr[-3000:]
+    got = {int(k): float(v) for k, v in (line.split("=") for line in r.stdout.split())}
+    assert got == _fmpy_outputs(unpacked[name], name, vrs)
+
+
+def test_no_python_with_the_requirements_gives_one_message_naming_every_candidate(chost, unpacked, bare_venv,
+                                                                                  tmp_path):
+    """Every candidate rejected, each for its own reason: IMPC_FMU_PYTHON is a Python 3.12, the
+    recorded one fails to run the description script, python3.11 on PATH lacks the packages,
+    python3 on PATH is that same Python. One error lists them, the FMU's requirements and the
+    command that installs the missing ones (pinned to the build's versions) into the Python
+    that lacks them; fmi2Instantiate fails (chost exits 3), no crash."""
+    fake = tmp_path / "fake"
+    fake.mkdir()
+    for exe, body in {"python3": "printf 'version=3.12\\nexecutable=%s\\n' \"$0\"",
+                      "broken": "echo 'boom: cannot start' >&2; exit 2"}.items():
+        (fake / exe).write_text(f"#!/bin/sh\n{body}\n")
+        (fake / exe).chmod(0o755)
+    where = _moved(unpacked, "LinearMPC", tmp_path, recorded=str(fake / "broken"))
+    r = _run_chost(chost, where, "LinearMPC", steps=1,
+                   env={"PATH": str(bare_venv / "bin"), "IMPC_FMU_PYTHON": str(fake / "python3")})
+    assert r.returncode == 3, (r.returncode, r.stderr[-3000:])
+    err = r.stderr
+    assert err.count("logStatusError]") == 1, err  # one message
+    py = bare_venv / "bin" / "python3.11"
+    for line in (f"1. IMPC_FMU_PYTHON: {fake}/python3: is Python 3.12; this FMU needs Python 3.11",
+                 f"2. the Python that built this FMU (resources/python_runtime.cfg): {fake}/broken: failed to "
+                 "describe itself (exit status 2 running resources/python_runtime.py: boom: cannot start)",
+                 f"3. python3.11 on PATH: {py}: lacks numpy, scipy, daqp (ModuleNotFoundError: No module named "
+                 "'numpy'; ModuleNotFoundError: No module named 'scipy'; ModuleNotFoundError: No module named 'daqp')",
+                 f"4. python3 on PATH: {bare_venv}/bin/python3: the same Python as 3.",
+                 "the packages: numpy scipy daqp (resources/requirements.txt)",
+                 f"{py} -m pip install numpy=={version('numpy')} scipy=={version('scipy')} daqp=={version('daqp')}",
+                 "set IMPC_FMU_PYTHON=DIR/bin/python"):
+        assert line in err, (line, err)
+
+
+def test_an_unusable_override_is_named_then_passed_over(chost, unpacked, bare_venv):
+    """IMPC_FMU_PYTHON naming a Python that cannot run the FMU (none there; a venv without
+    numpy) is not fatal: a warning says why, and the next candidate (the building Python) runs it."""
+    for override, why in (("/nonexistent/python3", "cannot be run (No such file or directory)"),
+                          (str(bare_venv / "bin" / "python"), "lacks numpy")):
+        r = _run_chost(chost, unpacked["EnginePlant"], "EnginePlant", steps=5, env={"IMPC_FMU_PYTHON": override})
+        assert r.returncode == 0, (r.returncode, r.stderr[-3000:])
+        assert f"IMPC_FMU_PYTHON={override} is not used: {why}" in r.stderr, r.stderr[-3000:]
+        assert f"running on {sys.executable} (the Python that built this FMU" in r.stderr, r.stderr[-3000:]
+
+
+def test_override_python_is_used_first(chost, unpacked, other_venv, tmp_path):
+    """IMPC_FMU_PYTHON, as a path or as a name looked up in PATH, comes before every other candidate."""
+    where = _moved(unpacked, "EnginePlant", tmp_path, recorded=sys.executable)  # a usable hint, tried later
+    for override, env in ((str(other_venv / "bin" / "python"), {}),
+                          ("python3", {"PATH": str(other_venv / "bin")})):
+        r = _run_chost(chost, where, "EnginePlant", steps=5, env={"IMPC_FMU_PYTHON": override, **env})
+        assert r.returncode == 0, r.stderr[-3000:]
+        assert f"running on Python {other_venv}/bin/python" in r.stderr and "(IMPC_FMU_PYTHON)" in r.stderr, r.stderr
 
 
 def test_model_structure_declares_no_direct_feedthrough(project_fmus):
@@ -225,7 +319,8 @@ def test_build_without_c_compiler_falls_back(monkeypatch, tmp_path, capsys):
 def test_loader_source_compiles_cleanly_with_warnings_on(tmp_path):
     cc = c_compiler()
     src = Path(__file__).parents[1] / "fmu_common" / "native" / "fmu_loader.c"
-    r = subprocess.run([cc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-fPIC", "-shared", f"-I{src.parent}", "-o",
-                        str(tmp_path / "l.so"), str(src), "-ldl", "-lpthread"], capture_output=True, text=True,
-                       env={**os.environ})
-    assert r.returncode == 0, r.stderr
+    for opt in ("-O0", "-O2"):  # -O2 adds the format-truncation checks
+        r = subprocess.run([cc, "-std=c99", opt, "-Wall", "-Wextra", "-Werror", "-fPIC", "-shared", f"-I{src.parent}",
+                            "-o", str(tmp_path / "l.so"), str(src), "-ldl", "-lpthread"], capture_output=True, text=True,
+                           env={**os.environ})
+        assert r.returncode == 0, (opt, r.stderr)
