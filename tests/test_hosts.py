@@ -1,6 +1,7 @@
-"""The FMUs in hosts other than our master (issue 11): a plain C host with a clean
+"""The FMUs in hosts other than our master: a plain C host with a clean
 environment, exit without freeing, a Python host that fuzzes then exits, loud failure
-when the host's Python lacks a package, and the declared ModelStructure.
+when the host's Python lacks a package, the declared ModelStructure, and a moved FMU
+finding a Python on the machine it lands on (the C host's loader search).
 
 The C host is ``tests/native/chost.c``, compiled here with the system C compiler.
 """
@@ -220,8 +221,7 @@ def bare_venv(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return venv
 
 
-@pytest.mark.parametrize("name", [n if n in ("EnginePlant", "LinearMPC") else pytest.param(n, marks=pytest.mark.slow)
-                                  for n in NAMES])
+@pytest.mark.parametrize("name", NAMES)
 def test_moved_fmu_runs_on_another_venvs_python_found_on_path(chost, unpacked, other_venv, tmp_path, name):
     """The FMU as on another machine: the Python that built it is gone (stale hint), the
     environment is empty but for a PATH to another venv's python. The loader finds

@@ -259,6 +259,7 @@ static void parse_runtime(const char *text, PyRuntime *rt) {
     while (line && *line) {
         const char *end = strchr(line, '\n');
         size_t len = end ? (size_t)(end - line) : strlen(line);
+        if (len && line[len - 1] == '\r') len--; /* a hint edited on Windows */
         const char *eq = memchr(line, '=', len);
         if (line[0] != '#' && eq) {
             size_t klen = (size_t)(eq - line), vlen = len - klen - 1;
