@@ -14,6 +14,7 @@ import site
 import subprocess
 import sys
 import textwrap
+import time
 import zipfile
 from importlib.metadata import version
 from pathlib import Path
@@ -276,6 +277,28 @@ def test_an_unusable_override_is_named_then_passed_over(chost, unpacked, bare_ve
         assert r.returncode == 0, (r.returncode, r.stderr[-3000:])
         assert f"IMPC_FMU_PYTHON={override} is not used: {why}" in r.stderr, r.stderr[-3000:]
         assert f"running on {sys.executable} (the Python that built this FMU" in r.stderr, r.stderr[-3000:]
+
+
+def test_a_candidate_that_hangs_is_killed_and_passed_over(chost, unpacked, tmp_path):
+    """A candidate that never answers is killed with everything it started (its process group)
+    after the probe timeout (compiled to 1 s here), and the search goes on."""
+    from cosim.build import FMI2_HEADER, LOADER_CFLAGS, LOADER_LIBS, LOADER_SOURCE
+
+    where = _moved(unpacked, "EnginePlant", tmp_path, recorded=sys.executable)
+    subprocess.run([c_compiler(), *LOADER_CFLAGS, "-DPROBE_TIMEOUT_S=1", f"-I{FMI2_HEADER.parent}", "-o",
+                    str(where / "binaries" / "linux64" / "EnginePlant.so"), str(LOADER_SOURCE), *LOADER_LIBS],
+                   check=True)
+    pidfile = tmp_path / "sleeper.pid"
+    hang = tmp_path / "hang"
+    hang.write_text(f"#!/bin/sh\nsleep 300 &\necho $! > {pidfile}\nwait\n")
+    hang.chmod(0o755)
+    t0 = time.monotonic()
+    r = _run_chost(chost, where, "EnginePlant", steps=2, env={"IMPC_FMU_PYTHON": str(hang)})
+    assert time.monotonic() - t0 < 30
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert f"IMPC_FMU_PYTHON={hang} is not used: did not answer within 1 s" in r.stderr, r.stderr[-3000:]
+    stat = Path(f"/proc/{pidfile.read_text().strip()}/stat")
+    assert not stat.exists() or stat.read_text().split(")")[-1].split()[0] == "Z"  # gone (or a zombie)
 
 
 def test_override_python_is_used_first(chost, unpacked, other_venv, tmp_path):

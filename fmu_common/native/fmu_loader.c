@@ -236,7 +236,9 @@ static int resources_dir(const char *location, char *out, size_t n) {
 #define REQ_MAX 512
 #define NCAND 4
 #define WHY_MAX 1536
-#define PROBE_TIMEOUT_S 60
+#ifndef PROBE_TIMEOUT_S
+#define PROBE_TIMEOUT_S 60 /* seconds a candidate has to answer (a test compiles it shorter) */
+#endif
 
 /* What resources/python_runtime.py prints for a candidate (or the build's hint reads, in part). */
 typedef struct {
@@ -364,7 +366,8 @@ static void last_line(const char *text, char *out, size_t n) {
 }
 
 /* Run `python resources/python_runtime.py resources/requirements.txt` (no shell, stdin from
-   /dev/null, stdout and stderr captured, killed after PROBE_TIMEOUT_S) and return what it printed;
+   /dev/null, stdout and stderr captured, in a process group of its own that is killed after
+   PROBE_TIMEOUT_S) and return what it printed;
    NULL with the reason in why. */
 static char *ask_python(const char *python, const char *script, const char *reqs, char *why, size_t nwhy) {
     int fd[2];
@@ -379,7 +382,12 @@ static char *ask_python(const char *python, const char *script, const char *reqs
     posix_spawn_file_actions_adddup2(&fa, fd[1], STDERR_FILENO);
     char *argv[] = {(char *)python, (char *)script, (char *)reqs, NULL};
     pid_t pid;
-    int rc = posix_spawn(&pid, python, &fa, NULL, argv, environ);
+    posix_spawnattr_t attr;
+    posix_spawnattr_init(&attr);
+    posix_spawnattr_setflags(&attr, POSIX_SPAWN_SETPGROUP); /* pgroup 0: its own, so a timeout kills it all */
+    posix_spawnattr_setpgroup(&attr, 0);
+    int rc = posix_spawn(&pid, python, &fa, &attr, argv, environ);
+    posix_spawnattr_destroy(&attr);
     posix_spawn_file_actions_destroy(&fa);
     close(fd[1]);
     if (rc != 0) {
@@ -408,7 +416,7 @@ static char *ask_python(const char *python, const char *script, const char *reqs
         if (got < 65535) got += (size_t)k;
     }
     close(fd[0]);
-    if (timed_out) kill(pid, SIGKILL);
+    if (timed_out) kill(-pid, SIGKILL); /* the candidate and whatever it started (a shim's child) */
     int status = 0;
     pid_t w;
     do w = waitpid(pid, &status, 0);
