@@ -637,7 +637,8 @@ static int find_and_start_python(const char *resources, const Log *log) {
         int rc = start_python(&cand, t->why, sizeof t->why);
         if (rc == 0) break;
         if (rc == -2) {
-            log_msg(log, fmi2Error, "logStatusError", "%s %s: %s", t->label, t->path, t->why);
+            log_msg(log, fmi2Error, "logStatusError", "Python %s (%s) passed the checks but did not start: %s; "
+                    "no other Python can be tried in this process", t->path, t->label, t->why);
             return -1;
         }
     }
