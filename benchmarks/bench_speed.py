@@ -53,11 +53,10 @@ from controllers_fmu.imitation import ImitationController, default_weights_path 
 from controllers_fmu.lpv import SvmLpvModel  # noqa: E402
 from controllers_fmu.mpc import LpvMpc, MpcConfig  # noqa: E402
 from controllers_fmu.mpc.problem import ocp_cost  # noqa: E402
+from fmu_common.signals import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS  # noqa: E402
 
 ART = ROOT / "controllers_fmu" / "artifacts"
 HARNESS = Path(__file__).resolve().parent / "bench_speed_harness.c"
-FMU_INPUTS = ("torque_ref_Nm", "torque_Nm", "p_man_kPa", "nox_ppm", "speed_rpm")
-FMU_OUTPUTS = ("fuel_mg", "soi_deg_atdc", "vgt_pct_open")
 #: The paper's speed-up of the imitative controller over the online LPV-MPC (Sec. 6, Table 4).
 PAPER_SPEEDUP = {1500.0: 50.0, 1200.0: 77.0}
 #: Targets of issue 14, item 4: (figure, limit).
@@ -210,8 +209,8 @@ def time_fmu(path: Path, rows: np.ndarray, dt: float) -> dict[str, Any]:
 
     inst = FmuInstance("ctrl", path)
     inst.initialize(0.0)
-    vin = [inst.vr(v) for v in FMU_INPUTS]
-    vout = [inst.vr(v) for v in FMU_OUTPUTS]
+    vin = [inst.vr(v) for v in CONTROLLER_INPUTS]
+    vout = [inst.vr(v) for v in CONTROLLER_OUTPUTS]
     fmu = inst.fmu
     pc = time.perf_counter_ns
     data = rows.tolist()

@@ -13,10 +13,12 @@ from typing import Protocol
 
 import numpy as np
 
+from fmu_common.signals import CONTROLLER_OUTPUTS
+
 #: Order of the state vector x of every identified model (paper eq. 3).
 STATE_NAMES: tuple[str, ...] = ("torque_Nm", "p_man_kPa", "nox_ppm")
-#: Order of the input vector u of every identified model (paper eq. 3).
-INPUT_NAMES: tuple[str, ...] = ("fuel_mg", "soi_deg_atdc", "vgt_pct_open")
+#: Order of the input vector u of every identified model (paper eq. 3): the actuator commands.
+INPUT_NAMES: tuple[str, ...] = CONTROLLER_OUTPUTS
 
 
 @dataclass(frozen=True)

@@ -18,12 +18,11 @@ from typing import Any
 
 import pandas as pd
 
-from fmu_common.signals import CONSTRAINTS
+from fmu_common.signals import CONSTRAINTS, CONTROLLER_OUTPUTS
 
 from .master import simulate
 from .scenario import FmuRef, Scenario, SignalSpec
 
-ACTUATORS = ("fuel_mg", "soi_deg_atdc", "vgt_pct_open")
 #: The speed trace of the full-range excitation: random holds over the benchmark maps' speed
 #: range, 1000-2500 rpm, joined by ramps (issue 16; the paper excites at 1500 rpm only).
 FULL_RANGE_SPEED: dict[str, Any] = {"kind": "random_ramps", "lo": 1000.0, "hi": 2500.0, "hold_min": 20,
@@ -46,7 +45,7 @@ def excitation_scenario(
     ``speed_signal``: a generated speed trace instead of the constant ``speed_rpm``, as signal
     arguments with their ``kind`` (e.g. :data:`FULL_RANGE_SPEED`: holds joined by ramps).
     """
-    bounds = bounds or {k: CONSTRAINTS[k] for k in ACTUATORS}
+    bounds = bounds or {k: CONSTRAINTS[k] for k in CONTROLLER_OUTPUTS}
     if speed_signal is None:
         spd = SignalSpec("speed_rpm", "constant", ("plant.speed_rpm",), {"value": float(speed_rpm)})
     else:

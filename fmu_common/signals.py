@@ -67,10 +67,12 @@ SIGNALS: dict[str, Signal] = {
 
 #: Inputs every controller FMU of this project reads.
 CONTROLLER_INPUTS: tuple[str, ...] = ("torque_ref_Nm", "torque_Nm", "p_man_kPa", "nox_ppm", "speed_rpm")
-#: Outputs every controller FMU of this project writes.
+#: The actuator commands (FQ, SOI, VGT), in the one order the whole project uses: the outputs
+#: every controller FMU writes, the plant's inputs, the input vector u of every identified
+#: model, the benchmark ECU's maps and the imitation network's outputs.
 CONTROLLER_OUTPUTS: tuple[str, ...] = ("fuel_mg", "soi_deg_atdc", "vgt_pct_open")
-#: Plant inputs.
-PLANT_INPUTS: tuple[str, ...] = ("fuel_mg", "soi_deg_atdc", "vgt_pct_open", "speed_rpm")
+#: Plant inputs: the actuator commands and the engine speed.
+PLANT_INPUTS: tuple[str, ...] = (*CONTROLLER_OUTPUTS, "speed_rpm")
 
 #: The paper's constraint table (Table "Constraint Values"), shared by MPCs,
 #: the imitation controller and the excitation generator.
@@ -82,6 +84,8 @@ CONSTRAINTS: dict[str, tuple[float, float]] = {
 }
 
 
-def cycle_time_s(speed_rpm: float) -> float:
-    """One four-stroke engine cycle (two revolutions) in seconds: 120 / n."""
-    return 120.0 / speed_rpm
+def cycle_time_s(speed_rpm: float, n_cycles: int = 1) -> float:
+    """One four-stroke engine cycle (two revolutions) in seconds, 120 / n; with ``n_cycles``,
+    the duration of that many cycles at constant speed, computed as ``n_cycles * 120 / n``
+    (one rounding less than ``n_cycles * (120 / n)``)."""
+    return n_cycles * 120.0 / speed_rpm

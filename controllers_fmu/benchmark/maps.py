@@ -44,10 +44,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from fmu_common.signals import CONSTRAINTS
+from fmu_common.signals import CONSTRAINTS, CONTROLLER_OUTPUTS
 
-#: Names of the three maps, in Command order.
-MAP_NAMES: tuple[str, ...] = ("fuel_mg", "soi_deg_atdc", "vgt_pct_open")
+#: Names of the three maps, in Command order: the actuator commands.
+MAP_NAMES: tuple[str, ...] = CONTROLLER_OUTPUTS
 #: Format tag written into (and required in) every maps file.
 FORMAT = "benchmark_maps/1"
 #: Units of the map data, written into the file.

@@ -54,6 +54,8 @@ import numpy as np
 from safetensors import SafetensorError, safe_open
 from safetensors.numpy import load
 
+from fmu_common.signals import CONTROLLER_OUTPUTS
+
 from ..base import Command, Measurement
 
 try:  # optional accelerator: one call for the logistic function (numpy needs three)
@@ -73,8 +75,8 @@ INPUT_FEATURES: tuple[str, ...] = (
     "p_man_kPa",
     "speed_rpm",
 )
-#: Network output order (the paper's FQ, SOI, VGT).
-OUTPUT_FEATURES: tuple[str, ...] = ("fuel_mg", "soi_deg_atdc", "vgt_pct_open")
+#: Network output order (the paper's FQ, SOI, VGT): the actuator commands.
+OUTPUT_FEATURES: tuple[str, ...] = CONTROLLER_OUTPUTS
 
 #: Tensor names, as PyTorch's ``state_dict`` of ``cosim.imitation.ImitationNet``
 #: names them, plus the normalisation.

@@ -11,14 +11,15 @@ import zipfile
 from pathlib import Path
 from typing import Any
 
-from fmu_common.signals import CONSTRAINTS
+from fmu_common.signals import CONSTRAINTS, CONTROLLER_OUTPUTS
 
 from ..build import REPO
 
 DEFAULT_OUT = REPO / "results" / "reliability"
 DEFAULT_FMU_DIR = REPO / "build" / "reliability_fmus"
 CONTROLLERS = ("BenchmarkECU", "LinearMPC", "LpvMPC", "ImitationMPC")
-CMD = ("fuel_mg", "soi_deg_atdc", "vgt_pct_open")
+#: The commands a controller writes, in the signal table's order.
+CMD = CONTROLLER_OUTPUTS
 BOX_TOL = 1e-9
 
 
