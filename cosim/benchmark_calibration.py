@@ -95,10 +95,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from controllers_fmu.base import Measurement
 from controllers_fmu.benchmark import (
+    MAP_NAMES,
     MAPS_FILE,
-    BenchmarkEcu,
     BenchmarkMaps,
     CommandBox,
     SmokeLimiter,
@@ -177,9 +176,6 @@ class ProductionNox:
 
 
 # ----------------------------------------------------------------------------- plant access
-_STEADY: SteadyFn | None = None
-
-
 def plant_steady_state(tol_rel: float = 1e-6) -> SteadyFn:
     """The plant's noise-free steady state, ``fmus.engine.steady_state`` at ``tol_rel``."""
     from fmus.engine import steady_state
@@ -342,7 +338,7 @@ def calibrate(
         ve.append(float(np.dot(m_true, m_sd1) / np.dot(m_sd1, m_sd1)))
     smoke = replace(smoke, ve_speed_rpm=tuple(speeds), ve=tuple(ve))
     box = CommandBox(fuel_mg=s.fuel_range_mg, soi_deg_atdc=s.soi_range_deg, vgt_pct_open=s.vgt_range_pct)
-    tab = {k: [[r[k] for r in row] for row in rows] for k in ("fuel_mg", "soi_deg_atdc", "vgt_pct_open")}
+    tab = {k: [[r[k] for r in row] for row in rows] for k in MAP_NAMES}
     node_keys = ("torque_Nm", "nox_ppm", "nox_target_ppm", "lambda_air", "p_man_kPa", "bsfc_g_kWh",
                  "p_cyl_max_bar", "evaluations")
     calib = {
@@ -405,10 +401,6 @@ def report(maps: BenchmarkMaps, nox: ProductionNox, steady: SteadyFn | None = No
     return "\n".join(out)
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def plant_source_sha256() -> str:
     """sha256 over the plant core's source files (fmus/engine/*.py): which plant the maps fit."""
     h = hashlib.sha256()
@@ -433,7 +425,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.csv.is_file():
         print(f"error: production data {args.csv} not found", file=sys.stderr)
         return 2
-    from .provenance import git_commit, provenance_command, repo_relative
+    from .provenance import git_commit, provenance_command, repo_relative, sha256_file
 
     s = CalibrationSettings(low_speed=args.low_speed, soi_range_deg=(args.soi_min, 11.0))
     speeds = SPEED_AXIS_RPM
@@ -448,7 +440,7 @@ def main(argv: list[str] | None = None) -> int:
         "git_commit": git_commit(),
         "plant": f"fmus.engine.steady_state (noise-free), tol_rel={s.tol_rel:g}",
         "plant_source_sha256": plant_source_sha256(),
-        "production_data": {"file": repo_relative(args.csv), "sha256": _sha256(args.csv)},
+        "production_data": {"file": repo_relative(args.csv), "sha256": sha256_file(args.csv)},
         "procedure": (__doc__ or "").strip(),
     }
     t0 = time.perf_counter()
@@ -473,12 +465,3 @@ def convergence_line(conv: dict[str, Any], checks: SteadyStateTally) -> str:
             f"{conv['not_converged']} of {conv['evaluated']} in the calibration, {len(nodes)} of them "
             f"at a calibrated node{where}; {checks.not_converged} of {checks.evaluated} in the comparison "
             "with the production points")
-
-
-def ecu_steady_check(maps: BenchmarkMaps, steady: SteadyFn, torque_Nm: float, speed_rpm: float) -> dict[str, float]:
-    """Steady state of the plant under the BM at one demand (map lookup, limiter at settled p_man)."""
-    ecu = BenchmarkEcu(maps)
-    fq, soi, vgt = maps.lookup(torque_Nm, speed_rpm)
-    r = steady(fq, soi, vgt, speed_rpm)
-    cmd = ecu.step(Measurement(torque_Nm, r["torque_Nm"], r["p_man_kPa"], r["nox_ppm"], speed_rpm))
-    return dict(r) | {"fuel_cmd_mg": cmd.fuel_mg, "smoke_limited": cmd.diagnostics["smoke_limited"]}

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from fmu_common.signals import CONSTRAINTS
+from fmu_common.signals import CONSTRAINTS, CONTROLLER_OUTPUTS
 
 
 def _check_levels(n_cycles: int, lo: float, hi: float, hold_min: int, hold_max: int) -> None:
@@ -119,7 +119,7 @@ def aprbs(
     random number of cycles in [hold_min, hold_max]. One child seed per signal
     is drawn from ``seed``, so the signals are independent and reproducible.
     """
-    bounds = bounds or {k: CONSTRAINTS[k] for k in ("fuel_mg", "soi_deg_atdc", "vgt_pct_open")}
+    bounds = bounds or {k: CONSTRAINTS[k] for k in CONTROLLER_OUTPUTS}
     seeds = np.random.SeedSequence(seed).spawn(len(bounds))
     return {
         name: random_steps(n_cycles, int(s.generate_state(1)[0]), lo, hi, hold_min, hold_max)

@@ -1,4 +1,5 @@
-"""A known smooth LPV system for self-checks of the identification (house style 9).
+"""A known smooth LPV system for self-checks of the identification (its true A(p) and
+B(p) are known, so a fit can be checked against them).
 
 x = [torque_Nm, p_man_kPa, nox_ppm]-like states, u = [fuel_mg, soi_deg_atdc,
 vgt_pct_open] in the paper's constraint box, scheduling p = (FQ, SOI).
@@ -9,11 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from fmu_common.signals import CONSTRAINTS
+from fmu_common.signals import CONSTRAINTS, CONTROLLER_OUTPUTS
 
 #: Input box used by the synthetic experiments (the paper's constraint table).
-U_LO = np.array([CONSTRAINTS[k][0] for k in ("fuel_mg", "soi_deg_atdc", "vgt_pct_open")])
-U_HI = np.array([CONSTRAINTS[k][1] for k in ("fuel_mg", "soi_deg_atdc", "vgt_pct_open")])
+U_LO = np.array([CONSTRAINTS[k][0] for k in CONTROLLER_OUTPUTS])
+U_HI = np.array([CONSTRAINTS[k][1] for k in CONTROLLER_OUTPUTS])
 
 
 def _ab(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

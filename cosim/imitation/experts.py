@@ -3,7 +3,6 @@ for development, what an expert was (for provenance), and the plant core."""
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import sys
@@ -16,7 +15,7 @@ import numpy as np
 from controllers_fmu.base import Command, Measurement
 from fmu_common.signals import CONSTRAINTS
 
-from ..provenance import repo_relative
+from ..provenance import repo_relative, sha256_file
 from .config import DEFAULT_SVM_LPV
 
 
@@ -86,7 +85,7 @@ def expert_description(expert: Any, svm_lpv_path: Path | None) -> dict[str, Any]
             d["config"] = repr(cfg)
     if svm_lpv_path is not None and Path(svm_lpv_path).exists():
         d["model_file"] = repo_relative(svm_lpv_path)
-        d["model_sha256"] = hashlib.sha256(Path(svm_lpv_path).read_bytes()).hexdigest()
+        d["model_sha256"] = sha256_file(svm_lpv_path)
     return d
 
 
