@@ -52,7 +52,7 @@ from controllers_fmu.lpv import (
     one_step,
     simulate,
 )
-from fmu_common.signals import CONSTRAINTS
+from fmu_common.signals import CONSTRAINTS, cycle_time_s
 
 from .paper import PAPER_ARX_A, PAPER_ARX_B, PAPER_NRMSE
 from .provenance import git_commit, provenance_command, repo_relative
@@ -72,7 +72,7 @@ def synthetic_run(n_cycles: int, seed: int, speed_rpm: float = 1500.0) -> pd.Dat
 
     U = syn.aprbs(n_cycles, seed=seed, hold_min=1, hold_max=20)
     X = syn.simulate_true(U, noise_std=0.002, seed=seed + 7)
-    h = 120.0 / speed_rpm
+    h = cycle_time_s(speed_rpm)
     df = pd.DataFrame({"cycle": np.arange(n_cycles), "time_s": np.arange(n_cycles) * h})
     for j, name in enumerate(INPUT_NAMES):
         df[name] = U[:, j]

@@ -30,7 +30,7 @@ import pandas as pd
 
 from fmu_common.signals import CONSTRAINTS
 
-NOX_LIMIT_PPM = 500.0
+NOX_LIMIT_PPM = CONSTRAINTS["nox_ppm"][1]  #: the NOx upper limit of the paper's constraint table
 FQ_MAX_MG = CONSTRAINTS["fuel_mg"][1]  #: the FQ upper limit of the paper's constraint table
 OVERSHOOT_TOL_NM = 1.0
 

@@ -13,6 +13,7 @@ import numpy as np
 
 from controllers_fmu.imitation import INPUT_FEATURES, OUTPUT_FEATURES
 from cosim.signals_gen import random_steps
+from fmu_common.signals import cycle_time_s
 
 from .config import DataConfig
 from .experts import expert_name, make_plant
@@ -32,7 +33,7 @@ class Episode:
 
 def torque_reference(n_cycles: int, seed: int, cfg: DataConfig, speed_rpm: float) -> np.ndarray:
     """A seeded random step torque reference in the data set's range and hold times."""
-    cyc = 120.0 / speed_rpm
+    cyc = cycle_time_s(speed_rpm)
     return random_steps(
         n_cycles,
         seed,
@@ -58,7 +59,7 @@ def generate_dataset(
     for speed, ss in it:
         ref_seed, plant_seed = (int(s) for s in ss.generate_state(2))
         plant_seed %= 2**31
-        n = int(round(per_run_s / (120.0 / speed)))
+        n = int(round(per_run_s / cycle_time_s(speed)))
         ref = torque_reference(n, ref_seed, cfg, speed)
         expert = expert_factory()
         run = closed_loop(make_plant(plant_seed, cfg.noise), expert, ref, speed, warmup_cycles=cfg.warmup_cycles)
@@ -73,7 +74,7 @@ def generate_dataset(
                     "expert": expert_name(expert),
                     "speed_rpm": float(speed),
                     "n_cycles": n,
-                    "duration_s": n * 120.0 / speed,
+                    "duration_s": cycle_time_s(speed, n),
                     "reference": {
                         "generator": "cosim.signals_gen.random_steps",
                         "seed": ref_seed,

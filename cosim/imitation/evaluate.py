@@ -10,6 +10,7 @@ import numpy as np
 
 from controllers_fmu.imitation import OUTPUT_FEATURES
 from controllers_fmu.lpv import nrmse
+from fmu_common.signals import cycle_time_s
 
 from .config import DataConfig, EvalConfig
 from .dataset import torque_reference
@@ -30,7 +31,7 @@ def evaluate_gap(
     seeds = np.random.SeedSequence(ev.seed).spawn(len(ev.speeds_rpm))
     for speed, ss in zip(ev.speeds_rpm, seeds, strict=True):
         ref_seed, plant_seed = (int(s) % 2**31 for s in ss.generate_state(2))
-        n = int(round(ev.duration_s / (120.0 / speed)))
+        n = int(round(ev.duration_s / cycle_time_s(speed)))
         ref = torque_reference(n, ref_seed, data_cfg, speed)
         r_exp = closed_loop(make_plant(plant_seed, data_cfg.noise), expert_factory(), ref, speed,
                             warmup_cycles=data_cfg.warmup_cycles)

@@ -17,6 +17,7 @@ from torch import nn
 
 from controllers_fmu.imitation import OUTPUT_FEATURES
 from controllers_fmu.lpv import nrmse
+from fmu_common.signals import cycle_time_s
 
 from .config import DataConfig, TrainConfig
 from .dataset import Episode, Normalisation, torque_reference
@@ -152,7 +153,7 @@ def dagger(
         new = []
         for speed, s in zip(data_cfg.speeds_rpm, ss, strict=True):
             ref_seed, plant_seed = (int(v) % 2**31 for v in s.generate_state(2))
-            n = int(round(round_s / len(data_cfg.speeds_rpm) / (120.0 / speed)))
+            n = int(round(round_s / len(data_cfg.speeds_rpm) / cycle_time_s(speed)))
             ref = torque_reference(n, ref_seed, data_cfg, speed)
             run = closed_loop(make_plant(plant_seed, data_cfg.noise), core_from(model, norm), ref, speed,
                               expert=expert_factory(), beta=beta, warmup_cycles=data_cfg.warmup_cycles)

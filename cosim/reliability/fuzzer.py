@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from fmu_common.signals import cycle_time_s
+
 from .common import BOX_TOL, CMD, command_box, fmu_box
 
 #: Valid ranges of the inputs: the plant's commands from the constraint table.
@@ -124,7 +126,7 @@ class Fuzzer:
 
     def valid_inputs(self, rng: np.random.Generator) -> tuple[dict[str, float], float]:
         u = {n: float(rng.uniform(*self.valid[n])) for n in self.inputs}
-        return u, 120.0 / u["speed_rpm"]
+        return u, cycle_time_s(u["speed_rpm"])
 
     def time(self) -> float:
         return self.k * 0.08

@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from fmu_common.signals import cycle_time_s
+
 from .common import BOX_TOL, CMD, CONTROLLERS, fmu_box
 
 
@@ -57,7 +59,7 @@ def grid_check(n: int, speed_rpm: float = 1500.0, seed: int = 0) -> dict[str, An
     from ..master import step_times
 
     out: dict[str, Any] = {"cycles": n}
-    h = 120.0 / speed_rpm
+    h = cycle_time_s(speed_rpm)
     t, _ = step_times(np.full(n, speed_rpm))
     k = np.arange(n)
     out["const_max_abs_vs_k_h_s"] = float(np.max(np.abs(t - k * h)))
@@ -111,7 +113,7 @@ def soak_one(controller_path: str, plant_path: str, n_cycles: int, seed: int = 1
     base = int(rss[min(i10, len(rss) - 1), 1]) if len(rss) else rss_before
     end = int(rss[-1, 1]) if len(rss) else rss_before
     d = res.data
-    h = 120.0 / 1500.0
+    h = cycle_time_s(1500.0)
     cmd_cols = [f"ctrl.{c}" for c in CMD]
     box = fmu_box(controller_path)
     in_box = bool(all(((d[c] >= box[c[5:]][0] - BOX_TOL) & (d[c] <= box[c[5:]][1] + BOX_TOL)).all()
