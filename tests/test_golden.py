@@ -53,12 +53,15 @@ def test_short_comparison_equals_the_golden_table(project_fmus, native_fmu, tmp_
         else:
             np.testing.assert_allclose(got[col].to_numpy(float), want[col].to_numpy(float), rtol=RTOL, atol=ATOL,
                                        err_msg=col)
-    # sign checks at the default weights: every MPC (and its imitation) cuts NOx against BM
-    golden = want.set_index(["speed_rpm", "controller"])
-    for speed in (1500, 1200):
+    # sign checks at the default weights, on the run just computed: every MPC (and its
+    # imitation) cuts NOx against BM and tracks the load within the paper's 5 %
+    speeds = got["speed_rpm"].astype(float)
+    for speed in (1500.0, 1200.0):
         for label in ("LMPC", "LPV-MPC", "Imitative LPV-MPC", "Imitative LPV-MPC (C)"):
-            assert golden.loc[(speed, label), "NOx_pct"] < 0, (speed, label)
-            assert golden.loc[(speed, label), "abs_load_error_pct"] < 5.0  # the paper's "within 5 %"
+            row = got[(speeds == speed) & (got["controller"] == label)]
+            assert len(row) == 1, (speed, label)
+            assert row["NOx_pct"].iloc[0] < 0, (speed, label)
+            assert row["abs_load_error_pct"].iloc[0] < 5.0, (speed, label)  # the paper's "within 5 %"
 
 
 if __name__ == "__main__":

@@ -17,9 +17,6 @@ from cosim.build import SPECS
 
 ZERO = ("host_crashes", "hangs", "escaped_exceptions", "fatal_status", "bad_commands", "bad_outputs",
         "silent_rejections", "accepted_nonfinite")
-#: FMUs whose core has no get_state/set_state, so fmi2Get/SetFMUstate does not restore the
-#: controller's internal state (previous move, bias, plan): reported, to be fixed in the core.
-NO_CORE_STATE: tuple[str, ...] = ()
 
 
 @pytest.fixture(scope="session")
@@ -55,15 +52,13 @@ def test_fuzz_campaign(targets, name):
     assert r["statuses"].get("2", 0) > 10  # the adversarial calls were really rejected (fmi2Discard)
     others = {op: n for op, n in r["corrupt_by_op"].items() if op != "state_roundtrip"}
     assert others == {}, r["corrupt_by_op"]
-    if name not in NO_CORE_STATE:
-        assert r["corrupted_states"] == 0, r["corrupt_by_op"]
+    assert r["corrupted_states"] == 0, r["corrupt_by_op"]  # every core restores its state
 
 
 @pytest.mark.parametrize("name", list(SPECS))
 def test_fmu_state_roundtrip_restores_everything(targets, name):
-    """getFMUstate, adversarial and valid steps, setFMUstate: the next valid step equals the twin's."""
-    if name in NO_CORE_STATE:
-        pytest.xfail(f"{name}: the MPC core has no get_state/set_state (reported in issue 8)")
+    """getFMUstate, adversarial and valid steps, setFMUstate: the next valid step equals the twin's
+    (every FMU, controllers included: each core saves and restores its internal state)."""
     path = _built(targets, name)
     f = rel.Fuzzer(path, name)
     f.fresh_pair()
