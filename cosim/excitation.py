@@ -22,6 +22,7 @@ from fmu_common.signals import CONSTRAINTS, CONTROLLER_OUTPUTS
 
 from .master import simulate
 from .scenario import FmuRef, Scenario, SignalSpec
+from .signals_gen import SPEED_SIGNAL_INDEX, excitation_seed
 
 #: The speed trace of the full-range excitation: random holds over the benchmark maps' speed
 #: range, 1000-2500 rpm, joined by ramps (issue 16; the paper excites at 1500 rpm only).
@@ -51,12 +52,13 @@ def excitation_scenario(
     else:
         args = dict(speed_signal)
         kind = str(args.pop("kind"))
-        spd = SignalSpec("speed_rpm", kind, ("plant.speed_rpm",), {**args, "seed": seed * 1000 + 99})
+        spd = SignalSpec("speed_rpm", kind, ("plant.speed_rpm",),
+                         {**args, "seed": excitation_seed(seed, SPEED_SIGNAL_INDEX)})
     signals = [spd]
     for i, (var, (lo, hi)) in enumerate(bounds.items()):
         signals.append(SignalSpec(var, "random_steps", (f"plant.{var}",),
                                   {"lo": float(lo), "hi": float(hi), "hold_min": hold_min,
-                                   "hold_max": hold_max, "seed": seed * 1000 + i}))
+                                   "hold_max": hold_max, "seed": excitation_seed(seed, i)}))
     return Scenario(
         name=name or (f"excitation_{int(speed_rpm)}rpm_seed{seed}" if speed_signal is None
                       else f"excitation_full_range_seed{seed}"),

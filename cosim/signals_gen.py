@@ -105,6 +105,17 @@ def from_file(path: str | Path, column: str, n_cycles: int | None = None) -> np.
     return np.concatenate([values, np.full(n_cycles - len(values), values[-1])])
 
 
+#: Index of the speed trace among the signals of one excitation (see :func:`excitation_seed`).
+SPEED_SIGNAL_INDEX = 99
+
+
+def excitation_seed(seed: int, index: int) -> int:
+    """Seed of signal ``index`` of the excitation with seed ``seed``: ``seed * 1000 + index``
+    (actuator i of the bounds gets index i, a generated speed trace :data:`SPEED_SIGNAL_INDEX`),
+    so each signal has its own stream and the same seed gives the same excitation."""
+    return seed * 1000 + index
+
+
 def aprbs(
     n_cycles: int,
     seed: int,
@@ -116,14 +127,14 @@ def aprbs(
 
     Each actuator (default: FQ, SOI and VGT inside the paper's constraint
     table) gets independent random levels, uniform over its range, held for a
-    random number of cycles in [hold_min, hold_max]. One child seed per signal
-    is drawn from ``seed``, so the signals are independent and reproducible.
+    random number of cycles in [hold_min, hold_max]; actuator i is seeded with
+    :func:`excitation_seed` ``(seed, i)``. These are the actuator signals of the
+    identification excitation (``cosim.excitation.excitation_scenario``) with the same seed.
     """
     bounds = bounds or {k: CONSTRAINTS[k] for k in CONTROLLER_OUTPUTS}
-    seeds = np.random.SeedSequence(seed).spawn(len(bounds))
     return {
-        name: random_steps(n_cycles, int(s.generate_state(1)[0]), lo, hi, hold_min, hold_max)
-        for (name, (lo, hi)), s in zip(bounds.items(), seeds, strict=True)
+        name: random_steps(n_cycles, excitation_seed(seed, i), lo, hi, hold_min, hold_max)
+        for i, (name, (lo, hi)) in enumerate(bounds.items())
     }
 
 
