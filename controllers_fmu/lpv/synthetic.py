@@ -15,11 +15,15 @@ from fmu_common.signals import CONSTRAINTS, CONTROLLER_OUTPUTS
 #: Input box used by the synthetic experiments (the paper's constraint table).
 U_LO = np.array([CONSTRAINTS[k][0] for k in CONTROLLER_OUTPUTS])
 U_HI = np.array([CONSTRAINTS[k][1] for k in CONTROLLER_OUTPUTS])
+#: Centre of the scheduling box [fuel_mg, soi_deg_atdc]: mid-range of the constraint table (45, 4.5).
+P_OFFSET = (U_LO[:2] + U_HI[:2]) / 2.0
+#: Half-width of the scheduling box [fuel_mg, soi_deg_atdc] (35, 6.5).
+P_SCALE = (U_HI[:2] - U_LO[:2]) / 2.0
 
 
 def _ab(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    a = (P[..., 0] - 45.0) / 35.0
-    b = (P[..., 1] - 4.5) / 6.5
+    a = (P[..., 0] - P_OFFSET[0]) / P_SCALE[0]
+    b = (P[..., 1] - P_OFFSET[1]) / P_SCALE[1]
     return a, b
 
 

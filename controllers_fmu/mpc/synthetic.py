@@ -31,13 +31,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..lpv.kernel import kernel_values, scaled_schedule
+from ..lpv.synthetic import P_OFFSET, P_SCALE  # scheduling box: centre, half-width
 
 #: Scheduling inputs (indices into u): FQ and SOI, as the paper.
 P_INDEX: tuple[int, ...] = (0, 1)
-#: Centre of the scheduling box [fuel_mg, soi_deg_atdc] (mid-range of the paper's constraint table).
-P_OFFSET = np.array([45.0, 4.5])
-#: Half-width of the scheduling box [fuel_mg, soi_deg_atdc].
-P_SCALE = np.array([35.0, 6.5])
 
 
 def target_matrices(fq_mg: float, soi_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
