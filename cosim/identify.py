@@ -54,6 +54,7 @@ from controllers_fmu.lpv import (
 )
 from fmu_common.signals import CONSTRAINTS, cycle_time_s
 
+from .markdown import markdown_table
 from .paper import PAPER_ARX_A, PAPER_ARX_B, PAPER_NRMSE
 from .provenance import git_commit, provenance_command, repo_relative
 
@@ -231,14 +232,13 @@ def speed_nrmse_table(metrics: dict[str, Any]) -> list[str]:
     """Markdown table: free-run NRMSE per model on the unseen constant-speed runs (and the
     full-range test trace) of a ``--full-range`` identification, from its metrics.json."""
     sets = [k for k in next(iter(metrics["models"].values())) if k.startswith("test")]
-    lines = ["| test set | model | torque_Nm | p_man_kPa | nox_ppm |", "|---|---|---|---|---|"]
+    rows = []
     for k in sets:
         label = "speed trace 1000-2500 rpm" if k == "test" else k[5:].replace("rpm", " rpm")
         for name, per in metrics["models"].items():
             fr = per[k]["free_run"]
-            lines.append(f"| {label} | {MODEL_LABELS.get(name, name)} | {fr['torque_Nm']:.2f} | "
-                         f"{fr['p_man_kPa']:.2f} | {fr['nox_ppm']:.2f} |")
-    return lines
+            rows.append([label, MODEL_LABELS.get(name, name), *(f"{fr[s]:.2f}" for s in STATE_NAMES)])
+    return markdown_table(["test set", "model", *STATE_NAMES], rows)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -34,6 +34,7 @@ import numpy as np
 
 from fmus.engine import EngineModel, EngineParams, SteadyStateTally, steady_state
 
+from .markdown import markdown_table
 from .provenance import git_commit, provenance_command
 
 #: every plant steady state this module evaluates (the CLI prints how many did not converge)
@@ -614,27 +615,25 @@ def format_tables(rows: list[TargetRow], comp: list[tuple], md: bool,
             "",
             sched,
             "",
-            "| quantity | target | band applied | model | error | unit | ok |",
-            "|---|---|---|---|---|---|---|",
+            *markdown_table(
+                ["quantity", "target", "band applied", "model", "error", "unit", "ok"],
+                [[r.quantity, r.target, r.band, f"{r.model:.4g}", f"{r.error:+.3g}", r.unit,
+                  f"**{r.status}**" if r.status != "yes" else r.status] for r in rows],
+            ),
         ]
-        for r in rows:
-            st = f"**{r.status}**" if r.status != "yes" else r.status
-            lines.append(
-                f"| {r.quantity} | {r.target} | {r.band} | {r.model:.4g} | {r.error:+.3g} | {r.unit} | {st} |"
-            )
         lines += [
             "",
             OK_LEGEND,
             "",
             "## Production data at ~1500 rpm (cosim/data/engine_nox_production.csv)",
             "",
-            "| n [rpm] | FQ [mg] | torque data [N*m] | torque model | error | NOx data [ppm] | NOx model | error [%] |",
-            "|---|---|---|---|---|---|---|---|",
+            *markdown_table(
+                ["n [rpm]", "FQ [mg]", "torque data [N*m]", "torque model", "error", "NOx data [ppm]", "NOx model",
+                 "error [%]"],
+                [[f"{n:.0f}", f"{f:.1f}", f"{t:.1f}", f"{tm:.1f}", f"{tm - t:+.1f}", f"{x:.0f}", f"{xm:.0f}",
+                  f"{100 * (xm - x) / x:+.1f}"] for n, f, t, tm, x, xm in comp],
+            ),
         ]
-        for n, f, t, tm, x, xm in comp:
-            lines.append(
-                f"| {n:.0f} | {f:.1f} | {t:.1f} | {tm:.1f} | {tm - t:+.1f} | {x:.0f} | {xm:.0f} | {100 * (xm - x) / x:+.1f} |"
-            )
     else:
         lines += [
             sched,

@@ -31,6 +31,7 @@ import numpy as np
 
 from fmus.engine import PLANT_OUTPUTS, EngineParams, steady_state
 
+from .markdown import markdown_table
 from .provenance import git_commit, provenance_command
 
 MAP_QUANTITIES: tuple[tuple[str, str], ...] = (
@@ -235,11 +236,9 @@ def soi_sweeps(
 
 def format_sweep_table(sweeps: list[SoiSweep], md: bool = True) -> str:
     """The MBT table of the sweeps (Markdown, or plain text with ``md=False``)."""
-    head = (
-        "| speed [rpm] | FQ [mg] | torque peak at SOI [CAD aTDC] | CA50 at the peak [CAD aTDC] "
-        "| peak torque [N*m] | torque at SOI -14 vs the peak [N*m] | torque at SOI 0 vs the peak [N*m] |"
-    )
-    lines = [head, "|---|---|---|---|---|---|---|"] if md else []
+    head = ["speed [rpm]", "FQ [mg]", "torque peak at SOI [CAD aTDC]", "CA50 at the peak [CAD aTDC]",
+            "peak torque [N*m]", "torque at SOI -14 vs the peak [N*m]", "torque at SOI 0 vs the peak [N*m]"]
+    rows = []
     for s in sweeps:
         r = s.row()
         edge = " (edge)" if s.peak_on_edge else ""
@@ -252,11 +251,11 @@ def format_sweep_table(sweeps: list[SoiSweep], md: bool = True) -> str:
             f"{r['torque_advanced_minus_mbt_Nm']:+.1f}",
             f"{r['torque_soi0_minus_mbt_Nm']:+.1f}",
         )
-        lines.append("| " + " | ".join(cells) + " |" if md else "  ".join(f"{c:>14s}" for c in cells))
-    if not md:
-        cols = ("speed rpm", "FQ mg", "SOI_MBT", "CA50_MBT", "T_MBT N*m", "T(-14)-T_MBT", "T(0)-T_MBT")
-        lines.insert(0, "  ".join(f"{c:>14s}" for c in cols))
-    return "\n".join(lines) + "\n"
+        rows.append(cells)
+    if md:
+        return "\n".join(markdown_table(head, rows)) + "\n"
+    cols = ("speed rpm", "FQ mg", "SOI_MBT", "CA50_MBT", "T_MBT N*m", "T(-14)-T_MBT", "T(0)-T_MBT")
+    return "\n".join("  ".join(f"{c:>14s}" for c in line) for line in [cols, *rows]) + "\n"
 
 
 def write_sweeps_csv(sweeps: list[SoiSweep], path: Path) -> None:

@@ -7,6 +7,7 @@ from typing import Any
 
 from controllers_fmu.imitation import OUTPUT_FEATURES
 
+from ..markdown import markdown_table
 from .config import PAPER_ACCURACY
 
 
@@ -45,26 +46,24 @@ def report_markdown(info: dict[str, Any], weights: Path) -> str:
          f"recipe **{tr['recipe']}** (L2 {tr['config']['l2']:g}, {tr['l2_applied']}); {tr['windowing']}; "
          f"{tr['epochs_run']} epochs, training {info['provenance']['training_time_s']:.0f} s "
          f"({info['provenance']['threads']} thread(s)). Weights: `{weights.name}` (+ JSON sidecar).", "",
-         f"Accuracy: {acc['definition']}.", "",
-         "| | FQ | SOI | VGT |", "|---|---|---|---|"]
-    for label, key in (("behaviour cloning", "behaviour_cloning"), ("after DAgger", "after_dagger")):
-        for split in ("train", "validation"):
-            v = acc[key][split]
-            L.append(f"| {label}, {split} | {v['fuel_mg']:.1f} % | {v['soi_deg_atdc']:.1f} % | {v['vgt_pct_open']:.1f} % |")
-    for split in ("train", "validation"):
-        v = acc["paper"][split]
-        L.append(f"| paper, {split} | {v[0]} % | {v[1]} % | {v[2]} % |")
-    L += ["", f"Closed loop on an unseen reference, network vs expert ({gaps['score_definition']}):", "",
-          "| | speed | NOx gap | fuel gap | load error (net / expert) | NOx>500 cycles (net / expert) | "
-          "time per cycle (net / expert) | speed-up |", "|---|---|---|---|---|---|---|---|"]
+         f"Accuracy: {acc['definition']}.", ""]
+    accuracy = [[f"{label}, {split}", *(f"{acc[key][split][k]:.1f} %" for k in OUTPUT_FEATURES)]
+                for label, key in (("behaviour cloning", "behaviour_cloning"), ("after DAgger", "after_dagger"))
+                for split in ("train", "validation")]
+    accuracy += [[f"paper, {split}", *(f"{v} %" for v in acc["paper"][split])] for split in ("train", "validation")]
+    L += markdown_table(["", "FQ", "SOI", "VGT"], accuracy)
+    gap_rows = []
     for label, key in (("without DAgger", "without_dagger"), ("with DAgger", "with_dagger")):
         for sp, d in (gaps.get(key) or {}).items():
             g, n, e = d["gap"], d["network"], d["expert"]
-            L.append(f"| {label} | {sp} | {g['cum_nox_pct']:+.2f} % | {g['cum_fuel_pct']:+.2f} % | "
-                     f"{n['load_error_pct']:.2f} / {e['load_error_pct']:.2f} % | "
-                     f"{n.get('nox_violations', 0)} / {e.get('nox_violations', 0)} | "
-                     f"{n['ctrl_solve_ms_median'] * 1e3:.1f} / {e['ctrl_solve_ms_median'] * 1e3:.1f} µs | "
-                     f"x{g['speedup']:.0f} |")
+            gap_rows.append([label, sp, f"{g['cum_nox_pct']:+.2f} %", f"{g['cum_fuel_pct']:+.2f} %",
+                             f"{n['load_error_pct']:.2f} / {e['load_error_pct']:.2f} %",
+                             f"{n.get('nox_violations', 0)} / {e.get('nox_violations', 0)}",
+                             f"{n['ctrl_solve_ms_median'] * 1e3:.1f} / {e['ctrl_solve_ms_median'] * 1e3:.1f} µs",
+                             f"x{g['speedup']:.0f}"])
+    L += ["", f"Closed loop on an unseen reference, network vs expert ({gaps['score_definition']}):", "",
+          *markdown_table(["", "speed", "NOx gap", "fuel gap", "load error (net / expert)",
+                           "NOx>500 cycles (net / expert)", "time per cycle (net / expert)", "speed-up"], gap_rows)]
     L += ["", f"Shipped: **{info['selected']}**. Command: `{info['provenance']['command']}` "
           f"(seed {info['provenance']['seed']}, commit {info['provenance']['git_commit']}).", ""]
     return "\n".join(L)
