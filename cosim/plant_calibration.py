@@ -210,11 +210,82 @@ def _model_at(params: EngineParams, fuel: float, soi: float, vgt: float, n: floa
     return m
 
 
-def evaluate_targets(params: EngineParams | None = None) -> list[TargetRow]:
-    """Compute every calibration target of design/plant.md (1500 rpm unless stated)."""
-    p = params if params is not None else EngineParams()
+@dataclass(frozen=True)
+class Target:
+    """One row of the target table: the measured quantity (``key`` into the measurements
+    of :func:`measure_targets`), its name, the target as stated, the band applied, the unit,
+    the reference value and the stated range (see :class:`TargetRow`). ``quantity`` may name
+    a data count, ``{pts_<speed>}``, filled in from the measurements."""
+
+    key: str
+    quantity: str
+    target: str
+    lo: float
+    hi: float
+    unit: str
+    ref: float
+    stated: tuple[float, float] | None = None
+
+
+_INF = math.inf
+#: The calibration targets (design/plant.md, the production CSV fit, the paper), 1500 rpm unless stated.
+TARGETS: tuple[Target, ...] = (
+    # torque along the production schedule: linear fit and RMS error against the CSV
+    Target("torque_slope", "torque vs FQ: slope (CSV FQ range 25-102)", "5.06 (CSV fit)", 4.6, 5.5, "N*m/mg", 5.06),
+    Target("torque_intercept", "torque vs FQ: intercept", "-36.2 (CSV fit)", -50.0, -22.0, "N*m", -36.2),
+    Target("torque_rms", "torque RMS error vs CSV (19 pts)", "<= 15", 0.0, 15.0, "N*m", 0.0),
+    # efficiency (design/plant.md: ~20 % at 68 N*m, 31 % at 170 N*m, 34-37 % at 370 N*m and above)
+    Target("bte_68", "BTE at 68 N*m", "~20", 17.0, 23.0, "%", 20.0),
+    Target("bte_170", "BTE at 170 N*m", "~31", 28.5, 33.5, "%", 31.0),
+    Target("bte_370", "BTE at 370 N*m", "34-37", 33.0, 37.5, "%", 35.5, (34.0, 37.0)),
+    Target("bte_450", "BTE at 450 N*m", "34-37", 33.0, 37.5, "%", 35.5, (34.0, 37.0)),
+    # NOx along production
+    Target("nox_rms", "NOx RMS error vs CSV (19 pts)", "<= 60 (GT-Power: +-18 %)", 0.0, 60.0, "ppm", 0.0),
+    Target("nox_rel", "NOx mean abs. rel. error vs CSV", "<= 25", 0.0, 25.0, "%", 0.0),
+    Target("nox_min", "NOx min along production", "170-350", 130.0, 350.0, "ppm", 170.0, (170.0, 350.0)),
+    Target("nox_max", "NOx max along production", "170-350", 170.0, 390.0, "ppm", 350.0, (170.0, 350.0)),
+    # manifold pressure (design/plant.md: ~1.05-1.3 bar at low fuel, 1.6-2.3 bar at 80 mg) and lambda
+    Target("p_man_10", "P_man at FQ 10 mg", "105-130", 100.0, 135.0, "kPa", 115.0, (105.0, 130.0)),
+    Target("p_man_20", "P_man at FQ 20 mg", "105-130", 105.0, 135.0, "kPa", 118.0, (105.0, 130.0)),
+    Target("p_man_80", "P_man at FQ 80 mg", "160-230", 160.0, 230.0, "kPa", 195.0),
+    Target("lambda_10", "lambda at FQ 10 mg", ">= 6", 6.0, 30.0, "-", 6.0, (6.0, _INF)),
+    Target("lambda_full", "lambda at full load (FQ 102 mg, 475 N*m)", "~1.4", 1.25, 1.75, "-", 1.4),
+    Target("p_cyl_full", "peak cylinder pressure at FQ 102 mg", "<= 180", 90.0, 180.0, "bar", 150.0, (-_INF, 180.0)),
+    # sensitivities at mid load, MPC range
+    Target("dT_dFQ", "dT/dFQ at 50 mg", "~5.5 (paper ARX)", 4.5, 6.5, "N*m/mg", 5.5),
+    Target("dT_dSOI", "dT/dSOI over SOI -2..11 at 50 mg", "~-3 (paper ARX -3.2)", -4.5, -1.5, "N*m/CAD", -3.0),
+    Target("nox_per_cad", "NOx change per CAD SOI advance at 50 mg", "~+4", 2.5, 6.0, "%/CAD", 4.0),
+    Target("dNOx_dSOI", "dNOx/dSOI over SOI -2..11 at 50 mg", "tens of ppm/CAD (negative)", -60.0, -8.0,
+           "ppm/CAD", -20.0, (-100.0, -10.0)),
+    # NOx can exceed the 500 ppm constraint inside the MPC box at high load
+    Target("nox_box_corner", "NOx at FQ 80, SOI -2, VGT 100 (MPC box corner)", "> 500", 500.0, 3000.0, "ppm", 500.0,
+           (500.0, _INF)),
+    # VGT: closing raises P_man and lambda, lowers NOx
+    Target("vgt_p_man", "P_man rise VGT 100 -> 70 % at 50 mg", "> 0", 5.0, 200.0, "kPa", 20.0, (0.0, _INF)),
+    Target("vgt_nox", "NOx change VGT 100 -> 70 % at 50 mg", "< 0", -500.0, -1.0, "ppm", -30.0, (-_INF, 0.0)),
+    # validation at other speeds (not used by the fit, except the FMEP speed term)
+    Target("val_torque_1750", "validation 1750 rpm: torque RMS error ({pts_1750} pts)", "<= 15", 0.0, 15.0, "N*m", 0.0),
+    Target("val_nox_1750", "validation 1750 rpm: NOx mean abs. rel. error", "<= 25", 0.0, 25.0, "%", 0.0),
+    Target("val_torque_2000", "validation 2000 rpm: torque RMS error ({pts_2000} pts)", "<= 20", 0.0, 20.0, "N*m", 0.0),
+    Target("val_nox_2000", "validation 2000 rpm: NOx mean abs. rel. error", "<= 30", 0.0, 30.0, "%", 0.0),
+    Target("val_torque_2250", "validation 2250 rpm: torque RMS error ({pts_2250} pts)", "<= 25", 0.0, 25.0, "N*m", 0.0),
+    Target("val_nox_2250", "validation 2250 rpm: NOx mean abs. rel. error", "<= 35", 0.0, 35.0, "%", 0.0),
+    Target("val_torque_2500", "validation 2500 rpm: torque RMS error ({pts_2500} pts)", "<= 30", 0.0, 30.0, "N*m", 0.0),
+    Target("val_nox_2500", "validation 2500 rpm: NOx mean abs. rel. error", "<= 35", 0.0, 35.0, "%", 0.0),
+    Target("turbo_lag", "turbo lag: 63 % of P_man after VGT 90 -> 70 % step", "3-7", 3.0, 7.0, "cycles", 5.0),
+)
+#: Torques [N*m] of the BTE targets and FQs [mg] of the P_man targets (keys ``bte_<T>``, ``p_man_<FQ>``).
+BTE_TORQUES_NM = (68.0, 170.0, 370.0, 450.0)
+P_MAN_FUELS_MG = (10.0, 20.0, 80.0)
+#: The validation speeds [rpm] (keys ``val_torque_<n>``, ``val_nox_<n>``, ``pts_<n>``).
+VALIDATION_SPEEDS_RPM = (1750.0, 2000.0, 2250.0, 2500.0)
+
+
+def measure_targets(p: EngineParams) -> dict[str, float]:
+    """The model's value of every quantity of :data:`TARGETS`, by key (and the data counts
+    ``pts_<speed>`` of the validation rows)."""
     n = SPEED_CAL_RPM
-    rows: list[TargetRow] = []
+    v: dict[str, float] = {}
     data = load_production_data()
     fq = np.array([r[1] for r in data])
     tq = np.array([r[2] for r in data])
@@ -222,256 +293,54 @@ def evaluate_targets(params: EngineParams | None = None) -> list[TargetRow]:
     pts = [production_point(f, r[0], p) for f, r in zip(fq, data, strict=True)]
     tq_m = np.array([o["torque_Nm"] for o in pts])
     nox_m = np.array([o["nox_engine_ppm"] for o in pts])
-    # linear torque fit
     slope, icpt = np.polyfit(fq, tq_m, 1)
-    rows.append(
-        TargetRow(
-            "torque vs FQ: slope (CSV FQ range 25-102)",
-            "5.06 (CSV fit)",
-            4.6,
-            5.5,
-            float(slope),
-            "N*m/mg",
-            5.06,
-        )
-    )
-    rows.append(
-        TargetRow(
-            "torque vs FQ: intercept", "-36.2 (CSV fit)", -50.0, -22.0, float(icpt), "N*m", -36.2
-        )
-    )
-    rms_t = float(np.sqrt(np.mean((tq_m - tq) ** 2)))
-    rows.append(
-        TargetRow("torque RMS error vs CSV (19 pts)", "<= 15", 0.0, 15.0, rms_t, "N*m", 0.0)
-    )
-    # efficiency
-    # design/plant.md: ~20 % at 68 N*m, 31 % at 170 N*m, 34-37 % at 370 N*m and above
-    for t_ref, target, stated, lo, hi, ref in (
-        (68.0, "~20", None, 17.0, 23.0, 20.0),
-        (170.0, "~31", None, 28.5, 33.5, 31.0),
-        (370.0, "34-37", (34.0, 37.0), 33.0, 37.5, 35.5),
-        (450.0, "34-37", (34.0, 37.0), 33.0, 37.5, 35.5),
-    ):
-        f = fuel_for_torque(t_ref, n, p)
-        bte = production_point(f, n, p)["bte_pct"]
-        rows.append(TargetRow(f"BTE at {t_ref:.0f} N*m", target, lo, hi, bte, "%", ref, stated))
-    # NOx along production
-    rms_nox = float(np.sqrt(np.mean((nox_m - nox) ** 2)))
-    rows.append(
-        TargetRow(
-            "NOx RMS error vs CSV (19 pts)",
-            "<= 60 (GT-Power: +-18 %)",
-            0.0,
-            60.0,
-            rms_nox,
-            "ppm",
-            0.0,
-        )
-    )
-    rel = float(np.mean(np.abs(nox_m - nox) / nox) * 100.0)
-    rows.append(TargetRow("NOx mean abs. rel. error vs CSV", "<= 25", 0.0, 25.0, rel, "%", 0.0))
+    v["torque_slope"], v["torque_intercept"] = float(slope), float(icpt)
+    v["torque_rms"] = float(np.sqrt(np.mean((tq_m - tq) ** 2)))
+    for t_ref in BTE_TORQUES_NM:
+        v[f"bte_{t_ref:.0f}"] = production_point(fuel_for_torque(t_ref, n, p), n, p)["bte_pct"]
+    v["nox_rms"] = float(np.sqrt(np.mean((nox_m - nox) ** 2)))
+    v["nox_rel"] = float(np.mean(np.abs(nox_m - nox) / nox) * 100.0)
     sel = (fq >= 24.0) & (fq <= 103.0)
-    rows.append(
-        TargetRow(
-            "NOx min along production",
-            "170-350",
-            130.0,
-            350.0,
-            float(nox_m[sel].min()),
-            "ppm",
-            170.0,
-            (170.0, 350.0),
-        )
-    )
-    rows.append(
-        TargetRow(
-            "NOx max along production",
-            "170-350",
-            170.0,
-            390.0,
-            float(nox_m[sel].max()),
-            "ppm",
-            350.0,
-            (170.0, 350.0),
-        )
-    )
-    # manifold pressure (design/plant.md: ~1.05-1.3 bar at low fuel, 1.6-2.3 bar at 80 mg) and lambda
-    for f, target, stated, lo, hi, ref in (
-        (10.0, "105-130", (105.0, 130.0), 100.0, 135.0, 115.0),
-        (20.0, "105-130", (105.0, 130.0), 105.0, 135.0, 118.0),
-        (80.0, "160-230", None, 160.0, 230.0, 195.0),
-    ):
-        o = production_point(f, n, p)
-        rows.append(
-            TargetRow(
-                f"P_man at FQ {f:.0f} mg", target, lo, hi, o["p_man_kPa"], "kPa", ref, stated
-            )
-        )
-    o = production_point(10.0, n, p)
-    rows.append(
-        TargetRow("lambda at FQ 10 mg", ">= 6", 6.0, 30.0, o["lambda_air"], "-", 6.0, (6.0, math.inf))
-    )
+    v["nox_min"], v["nox_max"] = float(nox_m[sel].min()), float(nox_m[sel].max())
+    for f in P_MAN_FUELS_MG:
+        v[f"p_man_{f:.0f}"] = production_point(f, n, p)["p_man_kPa"]
+    v["lambda_10"] = production_point(10.0, n, p)["lambda_air"]
     o = production_point(102.0, n, p)
-    rows.append(
-        TargetRow(
-            "lambda at full load (FQ 102 mg, 475 N*m)",
-            "~1.4",
-            1.25,
-            1.75,
-            o["lambda_air"],
-            "-",
-            1.4,
-        )
-    )
-    rows.append(
-        TargetRow(
-            "peak cylinder pressure at FQ 102 mg",
-            "<= 180",
-            90.0,
-            180.0,
-            o["p_cyl_max_bar"],
-            "bar",
-            150.0,
-            (-math.inf, 180.0),
-        )
-    )
-    # sensitivities at mid load, MPC range
+    v["lambda_full"], v["p_cyl_full"] = o["lambda_air"], o["p_cyl_max_bar"]
     f_mid = 50.0
     vg = production_vgt_pct_open(f_mid)
     a = _steady_state(f_mid - 5, 4.0, vg, n, p)
     b = _steady_state(f_mid + 5, 4.0, vg, n, p)
-    rows.append(
-        TargetRow(
-            "dT/dFQ at 50 mg",
-            "~5.5 (paper ARX)",
-            4.5,
-            6.5,
-            (b["torque_Nm"] - a["torque_Nm"]) / 10.0,
-            "N*m/mg",
-            5.5,
-        )
-    )
+    v["dT_dFQ"] = (b["torque_Nm"] - a["torque_Nm"]) / 10.0
     s_lo = _steady_state(f_mid, -2.0, vg, n, p)
     s_hi = _steady_state(f_mid, 11.0, vg, n, p)
-    dtds = (s_hi["torque_Nm"] - s_lo["torque_Nm"]) / 13.0
-    rows.append(
-        TargetRow(
-            "dT/dSOI over SOI -2..11 at 50 mg",
-            "~-3 (paper ARX -3.2)",
-            -4.5,
-            -1.5,
-            dtds,
-            "N*m/CAD",
-            -3.0,
-        )
-    )
+    v["dT_dSOI"] = (s_hi["torque_Nm"] - s_lo["torque_Nm"]) / 13.0
     soi0 = production_soi_deg_atdc(f_mid)
     s1 = _steady_state(f_mid, soi0 - 2.0, vg, n, p)
     s2 = _steady_state(f_mid, soi0 + 2.0, vg, n, p)
-    pct = (math.exp(math.log(s1["nox_engine_ppm"] / s2["nox_engine_ppm"]) / 4.0) - 1.0) * 100.0
-    rows.append(
-        TargetRow("NOx change per CAD SOI advance at 50 mg", "~+4", 2.5, 6.0, pct, "%/CAD", 4.0)
-    )
-    dnds = (s_hi["nox_engine_ppm"] - s_lo["nox_engine_ppm"]) / 13.0
-    rows.append(
-        TargetRow(
-            "dNOx/dSOI over SOI -2..11 at 50 mg",
-            "tens of ppm/CAD (negative)",
-            -60.0,
-            -8.0,
-            dnds,
-            "ppm/CAD",
-            -20.0,
-            (-100.0, -10.0),
-        )
-    )
-    # NOx can exceed the 500 ppm constraint inside the MPC box at high load
-    hi_nox = _steady_state(80.0, -2.0, 100.0, n, p)["nox_engine_ppm"]
-    rows.append(
-        TargetRow(
-            "NOx at FQ 80, SOI -2, VGT 100 (MPC box corner)",
-            "> 500",
-            500.0,
-            3000.0,
-            hi_nox,
-            "ppm",
-            500.0,
-            (500.0, math.inf),
-        )
-    )
-    # VGT: closing raises P_man and lambda, lowers NOx
+    v["nox_per_cad"] = (math.exp(math.log(s1["nox_engine_ppm"] / s2["nox_engine_ppm"]) / 4.0) - 1.0) * 100.0
+    v["dNOx_dSOI"] = (s_hi["nox_engine_ppm"] - s_lo["nox_engine_ppm"]) / 13.0
+    v["nox_box_corner"] = _steady_state(80.0, -2.0, 100.0, n, p)["nox_engine_ppm"]
     v100 = _steady_state(f_mid, soi0, 100.0, n, p)
     v70 = _steady_state(f_mid, soi0, 70.0, n, p)
-    rows.append(
-        TargetRow(
-            "P_man rise VGT 100 -> 70 % at 50 mg",
-            "> 0",
-            5.0,
-            200.0,
-            v70["p_man_kPa"] - v100["p_man_kPa"],
-            "kPa",
-            20.0,
-            (0.0, math.inf),
-        )
-    )
-    rows.append(
-        TargetRow(
-            "NOx change VGT 100 -> 70 % at 50 mg",
-            "< 0",
-            -500.0,
-            -1.0,
-            v70["nox_engine_ppm"] - v100["nox_engine_ppm"],
-            "ppm",
-            -30.0,
-            (-math.inf, 0.0),
-        )
-    )
-    # validation at other speeds (not used by the fit, except the FMEP speed term)
-    for n_val, tol_t, tol_x in (
-        (1750.0, 15.0, 25.0),
-        (2000.0, 20.0, 30.0),
-        (2250.0, 25.0, 35.0),
-        (2500.0, 30.0, 35.0),
-    ):
+    v["vgt_p_man"] = v70["p_man_kPa"] - v100["p_man_kPa"]
+    v["vgt_nox"] = v70["nox_engine_ppm"] - v100["nox_engine_ppm"]
+    for n_val in VALIDATION_SPEEDS_RPM:
         d = load_production_data(speed_rpm=n_val, tol_rpm=30.0)
         r = [(t, x, production_point(f, nn, p)) for nn, f, t, x in d]
-        e_t = float(np.sqrt(np.mean([(o["torque_Nm"] - t) ** 2 for t, _, o in r])))
-        e_x = float(np.mean([abs(o["nox_engine_ppm"] - x) / x for _, x, o in r]) * 100.0)
-        rows.append(
-            TargetRow(
-                f"validation {n_val:.0f} rpm: torque RMS error ({len(d)} pts)",
-                f"<= {tol_t:g}",
-                0.0,
-                tol_t,
-                e_t,
-                "N*m",
-                0.0,
-            )
-        )
-        rows.append(
-            TargetRow(
-                f"validation {n_val:.0f} rpm: NOx mean abs. rel. error",
-                f"<= {tol_x:g}",
-                0.0,
-                tol_x,
-                e_x,
-                "%",
-                0.0,
-            )
-        )
-    lag = turbo_lag_cycles(p)
-    rows.append(
-        TargetRow(
-            "turbo lag: 63 % of P_man after VGT 90 -> 70 % step",
-            "3-7",
-            3.0,
-            7.0,
-            lag,
-            "cycles",
-            5.0,
-        )
-    )
-    return rows
+        key = f"{n_val:.0f}"
+        v[f"pts_{key}"] = len(d)
+        v[f"val_torque_{key}"] = float(np.sqrt(np.mean([(o["torque_Nm"] - t) ** 2 for t, _, o in r])))
+        v[f"val_nox_{key}"] = float(np.mean([abs(o["nox_engine_ppm"] - x) / x for _, x, o in r]) * 100.0)
+    v["turbo_lag"] = turbo_lag_cycles(p)
+    return v
+
+
+def evaluate_targets(params: EngineParams | None = None) -> list[TargetRow]:
+    """Every calibration target of :data:`TARGETS` with the model's value."""
+    v = measure_targets(params if params is not None else EngineParams())
+    return [TargetRow(t.quantity.format(**v), t.target, t.lo, t.hi, v[t.key], t.unit, t.ref, t.stated)
+            for t in TARGETS]
 
 
 def data_comparison(
