@@ -291,7 +291,8 @@ def main(argv: list[str] | None = None) -> int:
         return _main(list(sys.argv[1:] if argv is None else argv))
 
 
-def _main(argv: list[str]) -> int:
+def _arguments(argv: list[str]) -> argparse.Namespace:
+    """The parsed command line with the defaults that depend on the mode filled in."""
     a = build_parser().parse_args(argv)
     if a.train_cycles is None:
         a.train_cycles = 6000 if a.full_range else 3000
@@ -299,27 +300,15 @@ def _main(argv: list[str]) -> int:
         a.train_cycles, a.val_cycles, a.test_cycles = min(a.train_cycles, 600), min(a.val_cycles, 200), min(a.test_cycles, 200)
         a.trials = min(a.trials, 8)
         a.centers = min(a.centers, 80) if a.centers > 0 else 80
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    art = Path(a.artifacts) if a.artifacts else (out / "artifacts" if a.quick else DEFAULT_ARTIFACTS)
-    from tqdm import tqdm
-
-    from .excitation import FULL_RANGE_SPEED
-
-    exo: tuple[str, ...] = ("speed_rpm",) if a.full_range else ()
-    speed_signal = FULL_RANGE_SPEED if a.full_range else None
     if a.p_index is None:
         a.p_index = [0, 1, 3] if a.full_range else [0, 1]
-    t_all = time.perf_counter()
-    timing: dict[str, float] = {}
-    provenance = {"command": provenance_command("python -m cosim identify", argv), "seed": a.seed,
-                  "git_commit": git_commit(), "source": a.source,
-                  "speed_rpm": "1000-2500 (holds and ramps)" if a.full_range else a.speed_rpm,
-                  "blas_threads_env": {k: os.environ[k] for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")
-                                       if k in os.environ}}
+    return a
 
-    # ---- 1. data
-    t0 = time.perf_counter()
+
+def _data(a: argparse.Namespace, out: Path, exo: tuple[str, ...], speed_signal: dict[str, Any] | None,
+          provenance: dict[str, Any]) -> tuple[dict[str, tuple[int, int]], dict[str, pd.DataFrame], dict[str, Any]]:
+    """Step 1: the excitation runs (or a reused data.csv) by set, written to ``out``, and the
+    scenario record of how they were made (``out/scenario.json``)."""
     sets = {"train": (a.train_cycles, a.seed), "val": (a.val_cycles, a.seed + 1), "test": (a.test_cycles, a.seed + 2)}
     if a.data:
         data = pd.read_csv(a.data)
@@ -338,7 +327,6 @@ def _main(argv: list[str]) -> int:
                 log.info("excitation %s: %d cycles, seed %d", k, a.test_cycles, a.seed + 10 + i)
                 runs[k] = excite(a.source, a.test_cycles + a.warmup, a.seed + 10 + i, n_eval, tuple(a.hold))
         pd.concat([r.assign(set=k) for k, r in runs.items()]).to_csv(out / "data.csv", index=False)
-    timing["data_s"] = time.perf_counter() - t0
     scenario = {"speed_rpm": provenance["speed_rpm"], "source": a.source, "exogenous": list(exo), "warmup_cycles": a.warmup,
                 "hold_cycles": list(a.hold), "bounds": {k: list(CONSTRAINTS[k]) for k in INPUT_NAMES},
                 "sets": {k: {"cycles": int(len(runs[k]) - a.warmup), "seed": s} for k, (_, s) in sets.items()},
@@ -352,55 +340,31 @@ def _main(argv: list[str]) -> int:
                                    speed_signal=None if k.startswith("test_") else speed_signal).to_dict()
             for k, (n, s) in sets.items()}
     (out / "scenario.json").write_text(json.dumps(scenario, indent=2) + "\n")
-    traj = {k: trajectory(r, a.warmup, exo)[:2] for k, r in runs.items()}
-    x, u, xn = pairs(*traj["train"])
-    ranges = {"x_min": x.min(0).tolist(), "x_max": x.max(0).tolist(), "u_min": u.min(0).tolist(),
-              "u_max": u.max(0).tolist()}
+    return sets, runs, scenario
 
-    # ---- 2a. ARX
-    t0 = time.perf_counter()
-    arx_meta = {"provenance": provenance, "scenario": scenario, "states": list(STATE_NAMES),
-                "inputs": list(INPUT_NAMES)}
-    arx = fit_speed_arx(x, u, xn, meta=arx_meta) if a.full_range else fit_arx(x, u, xn, meta=arx_meta)
-    timing["arx_fit_s"] = time.perf_counter() - t0
 
-    # ---- 2b. SVM-LPV with Bayesian optimisation
+def _search_svm_lpv(a: argparse.Namespace, prob: LpvProblem, val: tuple[np.ndarray, np.ndarray]) -> Any:
+    """Step 2b: the Bayesian optimisation of the SVM-LPV hyperparameters, with a progress bar."""
+    from tqdm import tqdm
+
     from controllers_fmu.lpv.search import optimize_hyperparameters
 
-    t0 = time.perf_counter()
-    n_centers = a.centers if a.centers > 0 else None
-    prob = LpvProblem(x, u, xn, p_index=tuple(a.p_index), n_centers=n_centers, exogenous=exo)
-    timing["svm_prepare_s"] = time.perf_counter() - t0
     bar = tqdm(total=a.trials, desc="Bayesian optimisation", unit="trial")
 
     def cb(rec: dict[str, Any]) -> None:
         bar.set_postfix(J=f"{rec['value']:.3g}", best=f"{rec['best_so_far']:.3g}")
         bar.update(1)
 
-    res = optimize_hyperparameters(prob, [traj["val"]], n_trials=a.trials, seed=a.seed, objective=a.objective,
+    res = optimize_hyperparameters(prob, [val], n_trials=a.trials, seed=a.seed, objective=a.objective,
                                    per_state_gamma=not a.shared_gamma, sampler=a.sampler, callback=cb)
     bar.close()
-    timing["bo_s"] = res.seconds
-    timing["bo_trial_median_s"] = float(np.median([h["seconds"] for h in res.history]))
-    svm = res.model
-    svm.meta.update({"provenance": provenance, "scenario": scenario, "states": list(STATE_NAMES),
-                     "inputs": list(INPUT_NAMES)})
-    t0 = time.perf_counter()
-    prob.fit(res.gamma, res.sigma * (1 + 1e-12))  # a fresh fit (no cached features) for the timing
-    timing["svm_fit_s"] = time.perf_counter() - t0
+    return res
 
-    # ---- 3. evaluation
-    Xt, Ut = traj["test"]
-    t_test = trajectory(runs["test"], a.warmup, exo)[2]["time_s"].to_numpy()
-    sims = {"arx": simulate(arx, Xt[0], Ut), "svm_lpv": simulate(svm, Xt[0], Ut)}
-    metrics: dict[str, Any] = {"nrmse_definition": "100 * RMSE / (max - min of the measured signal), per output",
-                               "states": list(STATE_NAMES), "models": {}}
-    models: list[tuple[str, Any]] = [("arx", arx), ("svm_lpv", svm)]
-    if a.full_range:  # the paper-faithful 1500 rpm models beside them, where they are in the artifacts
-        for name, cls, stem in (("arx_1500rpm", ArxModel, "arx_1500rpm"), ("svm_lpv_1500rpm", SvmLpvModel,
-                                                                           "svm_lpv_1500rpm")):
-            if (art / f"{stem}.npz").exists():
-                models.append((name, cls.load(art / stem)))
+
+def _model_nrmse(models: list[tuple[str, Any]], traj: dict[str, tuple[np.ndarray, np.ndarray]],
+                 sets: dict[str, tuple[int, int]]) -> dict[str, Any]:
+    """Step 3: free-run and one-step NRMSE of every model on every data set."""
+    out: dict[str, Any] = {}
     for name, mdl in models:
         per: dict[str, Any] = {}
         for k in sets:
@@ -409,16 +373,12 @@ def _main(argv: list[str]) -> int:
             os_ = nrmse(X[1:], one_step(mdl, X, U))
             per[k] = {"free_run": dict(zip(STATE_NAMES, fr.tolist(), strict=True)),
                       "one_step": dict(zip(STATE_NAMES, os_.tolist(), strict=True))}
-        metrics["models"][name] = per
-    if n_centers is not None and not a.no_dense_check and len(x) <= 3000:
-        t0 = time.perf_counter()
-        dense = LpvProblem(x, u, xn, p_index=tuple(a.p_index), exogenous=exo).fit(res.gamma, res.sigma)
-        timing["dense_fit_s"] = time.perf_counter() - t0
-        fr = nrmse(Xt[1:], simulate(dense, Xt[0], Ut)[1:])
-        metrics["dense_check"] = {"note": "dense dual refitted at the Nyström-optimal (gamma, sigma)",
-                                  "n_centers": int(dense.n_centers),
-                                  "test_free_run": dict(zip(STATE_NAMES, fr.tolist(), strict=True))}
-    # per-call matrices() timing (the MPC hot path)
+        out[name] = per
+    return out
+
+
+def _time_matrices(svm: SvmLpvModel, Ut: np.ndarray, timing: dict[str, float]) -> None:
+    """Per-call ``matrices()`` time (the MPC hot path) at the test data's scheduling points."""
     ps = svm.scheduling_batch(Ut)
     tm = []
     for p in np.vstack([ps] * max(1, 5000 // len(ps))):
@@ -427,6 +387,113 @@ def _main(argv: list[str]) -> int:
         tm.append(time.perf_counter() - t1)
     timing["matrices_median_us"] = float(np.median(tm) * 1e6)
     timing["matrices_p99_us"] = float(np.percentile(tm, 99) * 1e6)
+
+
+def _figures(a: argparse.Namespace, out: Path, res: Any, svm: SvmLpvModel, t_test: np.ndarray, Xt: np.ndarray,
+             Ut: np.ndarray, sims: dict[str, np.ndarray]) -> None:
+    """The BO convergence, the test-data comparison and the A(p) grid figures."""
+    fig_bo(res.history, out / "bo_convergence.png", a.objective)
+    fig_compare(t_test[1:], Xt[1:], sims["arx"][1:], sims["svm_lpv"][1:], Ut, out / "model_comparison.png")
+    if a.full_range:
+        fig_a_matrix_speed(svm, float(np.mean(CONSTRAINTS["soi_deg_atdc"])), out / "a_matrix_fq_speed.png")
+    else:
+        fig_a_matrix(svm, float(np.mean(CONSTRAINTS["vgt_pct_open"])), out / "a_matrix_elements.png")
+
+
+def _print_summary(a: argparse.Namespace, metrics: dict[str, Any], res: Any, svm: SvmLpvModel, n_test: int,
+                   Ab: np.ndarray, Bb: np.ndarray, timing: dict[str, float], paths: tuple[Path, ...],
+                   out: Path) -> None:
+    """The console summary: NRMSE beside the paper's, ARX beside eq. 18, hyperparameters, timing."""
+    if a.full_range:
+        print("\n" + "\n".join(speed_nrmse_table(metrics)))
+    te = {m: metrics["models"][m]["test"]["free_run"] for m in ("arx", "svm_lpv")}
+    print(f"\nTest-data free-run NRMSE [%] (RMSE / range), {a.source} data, {n_test} cycles at "
+          f"{metrics['provenance']['speed_rpm']} rpm")
+    print(f"{'output':>12s} {'SVM-LPV':>9s} {'paper':>7s} {'ARX':>9s} {'paper':>7s}")
+    for s in ("nox_ppm", "torque_Nm", "p_man_kPa"):
+        print(f"{s:>12s} {te['svm_lpv'][s]:9.2f} {PAPER_NRMSE['svm_lpv'][s]:7.2f} {te['arx'][s]:9.2f} "
+              f"{PAPER_NRMSE['arx'][s]:7.2f}")
+    if "dense_check" in metrics:
+        d = metrics["dense_check"]["test_free_run"]
+        print(f"dense dual (N={metrics['dense_check']['n_centers']}) at the same (γ, σ): "
+              + ", ".join(f"{k} {v:.2f}" for k, v in d.items()))
+    print("\nARX vs paper eq. 18 (P_man in bar):")
+    for lab, ours, theirs in (("A", Ab, PAPER_ARX_A), ("B", Bb, PAPER_ARX_B)):
+        for r1, r2 in zip(_fmt_matrix(ours), _fmt_matrix(theirs), strict=True):
+            print(f"  {lab} ours {r1:40s} paper {r2}")
+    print(f"\nbest γ = {np.array2string(np.asarray(res.gamma), precision=3)}, σ = {res.sigma:.4g}, J = {res.value:.4g} "
+          f"(trial {metrics['hyperparameters']['best_trial']} of {a.trials}); centres {svm.n_centers}")
+    print("timing [s]: " + ", ".join(f"{k} {v:.3g}" for k, v in timing.items()))
+    print(f"artifacts: {', '.join(map(str, paths))}\nresults: {out}")
+
+
+def _main(argv: list[str]) -> int:
+    a = _arguments(argv)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    art = Path(a.artifacts) if a.artifacts else (out / "artifacts" if a.quick else DEFAULT_ARTIFACTS)
+    from .excitation import FULL_RANGE_SPEED
+
+    exo: tuple[str, ...] = ("speed_rpm",) if a.full_range else ()
+    speed_signal = FULL_RANGE_SPEED if a.full_range else None
+    t_all = time.perf_counter()
+    timing: dict[str, float] = {}
+    provenance = {"command": provenance_command("python -m cosim identify", argv), "seed": a.seed,
+                  "git_commit": git_commit(), "source": a.source,
+                  "speed_rpm": "1000-2500 (holds and ramps)" if a.full_range else a.speed_rpm,
+                  "blas_threads_env": {k: os.environ[k] for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")
+                                       if k in os.environ}}
+
+    # ---- 1. data
+    t0 = time.perf_counter()
+    sets, runs, scenario = _data(a, out, exo, speed_signal, provenance)
+    timing["data_s"] = time.perf_counter() - t0
+    traj = {k: trajectory(r, a.warmup, exo)[:2] for k, r in runs.items()}
+    x, u, xn = pairs(*traj["train"])
+    ranges = {"x_min": x.min(0).tolist(), "x_max": x.max(0).tolist(), "u_min": u.min(0).tolist(),
+              "u_max": u.max(0).tolist()}
+    meta = {"provenance": provenance, "scenario": scenario, "states": list(STATE_NAMES), "inputs": list(INPUT_NAMES)}
+
+    # ---- 2a. ARX
+    t0 = time.perf_counter()
+    arx = fit_speed_arx(x, u, xn, meta=dict(meta)) if a.full_range else fit_arx(x, u, xn, meta=dict(meta))
+    timing["arx_fit_s"] = time.perf_counter() - t0
+
+    # ---- 2b. SVM-LPV with Bayesian optimisation
+    t0 = time.perf_counter()
+    n_centers = a.centers if a.centers > 0 else None
+    prob = LpvProblem(x, u, xn, p_index=tuple(a.p_index), n_centers=n_centers, exogenous=exo)
+    timing["svm_prepare_s"] = time.perf_counter() - t0
+    res = _search_svm_lpv(a, prob, traj["val"])
+    timing["bo_s"] = res.seconds
+    timing["bo_trial_median_s"] = float(np.median([h["seconds"] for h in res.history]))
+    svm = res.model
+    svm.meta.update(meta)
+    t0 = time.perf_counter()
+    prob.fit(res.gamma, res.sigma * (1 + 1e-12))  # a fresh fit (no cached features) for the timing
+    timing["svm_fit_s"] = time.perf_counter() - t0
+
+    # ---- 3. evaluation
+    Xt, Ut = traj["test"]
+    t_test = trajectory(runs["test"], a.warmup, exo)[2]["time_s"].to_numpy()
+    sims = {"arx": simulate(arx, Xt[0], Ut), "svm_lpv": simulate(svm, Xt[0], Ut)}
+    models: list[tuple[str, Any]] = [("arx", arx), ("svm_lpv", svm)]
+    if a.full_range:  # the paper-faithful 1500 rpm models beside them, where they are in the artifacts
+        for name, cls, stem in (("arx_1500rpm", ArxModel, "arx_1500rpm"), ("svm_lpv_1500rpm", SvmLpvModel,
+                                                                           "svm_lpv_1500rpm")):
+            if (art / f"{stem}.npz").exists():
+                models.append((name, cls.load(art / stem)))
+    metrics: dict[str, Any] = {"nrmse_definition": "100 * RMSE / (max - min of the measured signal), per output",
+                               "states": list(STATE_NAMES), "models": _model_nrmse(models, traj, sets)}
+    if n_centers is not None and not a.no_dense_check and len(x) <= 3000:
+        t0 = time.perf_counter()
+        dense = LpvProblem(x, u, xn, p_index=tuple(a.p_index), exogenous=exo).fit(res.gamma, res.sigma)
+        timing["dense_fit_s"] = time.perf_counter() - t0
+        fr = nrmse(Xt[1:], simulate(dense, Xt[0], Ut)[1:])
+        metrics["dense_check"] = {"note": "dense dual refitted at the Nyström-optimal (gamma, sigma)",
+                                  "n_centers": int(dense.n_centers),
+                                  "test_free_run": dict(zip(STATE_NAMES, fr.tolist(), strict=True))}
+    _time_matrices(svm, Ut, timing)
 
     # the speed-scheduled ARX is compared with paper eq. 18 at 1500 rpm
     arx_1500 = ArxModel(*arx.matrices(np.array([1500.0]))) if a.full_range else arx
@@ -450,38 +517,11 @@ def _main(argv: list[str]) -> int:
             mdl.meta["test_nrmse_free_run_by_set"] = {k: v["free_run"] for k, v in metrics["models"][name].items()
                                                       if k.startswith("test")}
     tag = "full_range" if a.full_range else f"{int(a.speed_rpm)}rpm"
-    p_svm = svm.save(art / f"svm_lpv_{tag}")
-    p_arx = arx.save(art / f"arx_{tag}")
-    fig_bo(res.history, out / "bo_convergence.png", a.objective)
-    fig_compare(t_test[1:], Xt[1:], sims["arx"][1:], sims["svm_lpv"][1:], Ut, out / "model_comparison.png")
-    if a.full_range:
-        fig_a_matrix_speed(svm, float(np.mean(CONSTRAINTS["soi_deg_atdc"])), out / "a_matrix_fq_speed.png")
-    else:
-        fig_a_matrix(svm, float(np.mean(CONSTRAINTS["vgt_pct_open"])), out / "a_matrix_elements.png")
+    paths = (svm.save(art / f"svm_lpv_{tag}"), arx.save(art / f"arx_{tag}"))
+    _figures(a, out, res, svm, t_test, Xt, Ut, sims)
     timing["total_s"] = time.perf_counter() - t_all
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float) + "\n")
-
-    if a.full_range:
-        print("\n" + "\n".join(speed_nrmse_table(metrics)))
-    te = {m: metrics["models"][m]["test"]["free_run"] for m in ("arx", "svm_lpv")}
-    print(f"\nTest-data free-run NRMSE [%] (RMSE / range), {a.source} data, {len(Ut)} cycles at "
-          f"{provenance['speed_rpm']} rpm")
-    print(f"{'output':>12s} {'SVM-LPV':>9s} {'paper':>7s} {'ARX':>9s} {'paper':>7s}")
-    for s in ("nox_ppm", "torque_Nm", "p_man_kPa"):
-        print(f"{s:>12s} {te['svm_lpv'][s]:9.2f} {PAPER_NRMSE['svm_lpv'][s]:7.2f} {te['arx'][s]:9.2f} "
-              f"{PAPER_NRMSE['arx'][s]:7.2f}")
-    if "dense_check" in metrics:
-        d = metrics["dense_check"]["test_free_run"]
-        print(f"dense dual (N={metrics['dense_check']['n_centers']}) at the same (γ, σ): "
-              + ", ".join(f"{k} {v:.2f}" for k, v in d.items()))
-    print("\nARX vs paper eq. 18 (P_man in bar):")
-    for lab, ours, theirs in (("A", Ab, PAPER_ARX_A), ("B", Bb, PAPER_ARX_B)):
-        for r1, r2 in zip(_fmt_matrix(ours), _fmt_matrix(theirs), strict=True):
-            print(f"  {lab} ours {r1:40s} paper {r2}")
-    print(f"\nbest γ = {np.array2string(np.asarray(res.gamma), precision=3)}, σ = {res.sigma:.4g}, J = {res.value:.4g} "
-          f"(trial {metrics['hyperparameters']['best_trial']} of {a.trials}); centres {svm.n_centers}")
-    print("timing [s]: " + ", ".join(f"{k} {v:.3g}" for k, v in timing.items()))
-    print(f"artifacts: {p_svm}, {p_arx}\nresults: {out}")
+    _print_summary(a, metrics, res, svm, len(Ut), Ab, Bb, timing, paths, out)
     return 0
 
 
