@@ -11,7 +11,8 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import asdict, replace
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +28,7 @@ from .config import (
     TrainConfig,
     paper_recipe,
 )
-from .dataset import generate_dataset, load_dataset, save_dataset
+from .dataset import Episode, generate_dataset, load_dataset, save_dataset
 from .evaluate import evaluate_gap, gap_score
 from .experts import expert_description, make_expert
 from .export import core_from, export_weights, json_default
@@ -105,26 +106,32 @@ def parse_mpc_parameters(items: list[str]) -> dict[str, Any]:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    """``python -m cosim train-imitation``: data, training, DAgger, export, report."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    import torch
+@dataclass(frozen=True)
+class DaggerSettings:
+    """How DAgger runs: rounds, engine time per round [s], training epochs per round."""
 
-    from .training import accuracy, dagger, train
+    rounds: int
+    round_s: float
+    epochs: int
 
-    t_start = time.perf_counter()
-    quick = args.quick
-    out = args.out or (REPO / "build" / "imitation" / ("quick" if quick else "full"))
+
+def _output_paths(args: argparse.Namespace) -> tuple[Path, Path]:
+    """The output folder (created) and the weights file; ``--artifacts`` redirects the expert's
+    model and the weights into that folder."""
+    out = args.out or (REPO / "build" / "imitation" / ("quick" if args.quick else "full"))
     out.mkdir(parents=True, exist_ok=True)
     if args.artifacts is not None:
         if args.svm_lpv == DEFAULT_SVM_LPV:
             args.svm_lpv = args.artifacts / DEFAULT_SVM_LPV.name
         weights = args.weights or args.artifacts / "imitation_lstm.safetensors"
     else:
-        weights = args.weights or (out / "imitation_lstm.safetensors" if quick else default_weights_path())
-    prog = not args.no_progress
+        weights = args.weights or (out / "imitation_lstm.safetensors" if args.quick else default_weights_path())
+    return out, weights
 
+
+def _settings(args: argparse.Namespace) -> tuple[DataConfig, TrainConfig, DaggerSettings, EvalConfig]:
+    """Data, training, DAgger and evaluation settings from the command line (``--quick``: small)."""
+    quick = args.quick
     data_cfg = DataConfig(seed=args.seed, total_s=args.total_s or (120.0 if quick else 2000.0),
                           speeds_rpm=tuple(args.speeds) if args.speeds else
                           ((1200.0, 1500.0) if quick else DataConfig.speeds_rpm))
@@ -143,31 +150,33 @@ def main(argv: list[str] | None = None) -> int:
         cfg = replace(cfg, threads=args.threads)
     if args.raw_outputs:
         cfg = replace(cfg, standardise_outputs=False)
-    rounds = args.dagger_rounds if args.dagger_rounds is not None else (1 if quick else 3)
-    round_s = args.dagger_s or (40.0 if quick else 300.0)
-    d_epochs = args.dagger_epochs or (10 if quick else 100)
+    dag = DaggerSettings(rounds=args.dagger_rounds if args.dagger_rounds is not None else (1 if quick else 3),
+                         round_s=args.dagger_s or (40.0 if quick else 300.0),
+                         epochs=args.dagger_epochs or (10 if quick else 100))
     ev = EvalConfig(duration_s=args.eval_s or (20.0 if quick else 60.0),
                     **({"speeds_rpm": tuple(args.eval_speeds)} if args.eval_speeds else {}))
+    return data_cfg, cfg, dag, ev
 
-    expert_kind = args.expert
-    if expert_kind == "auto":
-        expert_kind = "lpv-mpc" if args.svm_lpv.exists() else "synthetic"
-        if expert_kind == "synthetic":
+
+def _expert_kind(args: argparse.Namespace) -> str:
+    """The expert: as asked, or with ``auto`` the LPV-MPC when its model exists, else the synthetic one."""
+    kind = args.expert
+    if kind == "auto":
+        kind = "lpv-mpc" if args.svm_lpv.exists() else "synthetic"
+        if kind == "synthetic":
             print(f"note: {args.svm_lpv} not found: the synthetic expert stands in for the LPV-MPC")
+    return kind
 
-    mpc_parameters = parse_mpc_parameters(args.mpc_parameter)
 
-    def expert_factory() -> Any:
-        return make_expert(expert_kind, args.svm_lpv, mpc_parameters)
-
-    cmd = command_line(parser, sys.argv[2:] if argv is None else argv)
-    # ---- data
+def _expert_data(args: argparse.Namespace, data_cfg: DataConfig, expert_factory: Callable[[], Any],
+                 expert_kind: str, out: Path, cmd: str) -> tuple[list[Episode], Path]:
+    """The expert's closed-loop data set: loaded (``--data``) or generated and saved."""
     t0 = time.perf_counter()
     if args.data:
         eps = load_dataset(args.data)
         data_path = args.data
     else:
-        eps = generate_dataset(data_cfg, expert_factory, progress=prog)
+        eps = generate_dataset(data_cfg, expert_factory, progress=not args.no_progress)
         data_path = save_dataset(eps, out / "imitation_data.npz",
                                  {"command": cmd, "data_config": asdict(data_cfg), "expert": expert_kind,
                                   "git_commit": git_commit()})
@@ -176,53 +185,24 @@ def main(argv: list[str] | None = None) -> int:
     n_all = sum(len(e.features) for e in eps)
     print(f"data: {len(eps)} runs, {n_all} cycles ({n_tr} train / {n_all - n_tr} validation), "
           f"expert {expert_kind}, {t_data:.1f} s -> {data_path}")
+    return eps, data_path
 
-    # ---- train
-    model, norm, hist = train(eps, cfg, progress=prog)
-    acc0 = accuracy(model, norm, eps)
-    print(f"trained {hist['epochs_run']} epochs on {hist['windows']} windows in {hist['train_time_s']:.1f} s "
-          f"(data loss {hist['final_data_loss']:.4f}, L2 term {hist['final_l2_term']:.4f})")
-    print(format_accuracy("behaviour cloning", acc0))
-    gap0 = None
-    if not args.no_eval:
-        m0 = model
-        gap0 = evaluate_gap(lambda: core_from(m0, norm), expert_factory, data_cfg, ev)
-        print(format_gap("without DAgger", gap0))
 
-    # ---- DAgger
-    dlog: list[dict[str, Any]] = []
-    acc1, gap1 = acc0, None
-    model_bc = model
-    if rounds > 0:
-        import copy
-
-        model = copy.deepcopy(model)
-        model, eps_agg, dlog = dagger(eps, model, norm, cfg, data_cfg, expert_factory, rounds, round_s, d_epochs,
-                                      beta=args.dagger_beta, progress=prog, lr=hist["final_lr"])
-        acc1 = accuracy(model, norm, eps)
-        print(format_accuracy("after DAgger (on the expert data set)", acc1))
-        if not args.no_eval:
-            m1 = model
-            gap1 = evaluate_gap(lambda: core_from(m1, norm), expert_factory, data_cfg, ev)
-            print(format_gap("with DAgger", gap1))
-    total_train = hist["train_time_s"] + sum(d["train_time_s"] for d in dlog)
-    # ship the DAgger network only if it narrows the closed-loop gap
-    selected = "dagger" if rounds > 0 else "behaviour_cloning"
-    if gap0 is not None and gap1 is not None:
-        s0, s1 = gap_score(gap0), gap_score(gap1)
-        selected = "dagger" if s1 <= s0 else "behaviour_cloning"
-        print(f"gap score (mean over speeds of |ΔNOx %| + |Δfuel %| + |Δload error pp|): "
-              f"without DAgger {s0:.2f}, with DAgger {s1:.2f} -> shipping {selected}")
-        if selected == "behaviour_cloning":
-            model = model_bc
-
-    info = {
-        "expert": expert_description(expert_factory(), args.svm_lpv if expert_kind == "lpv-mpc" else None),
+def _sidecar(args: argparse.Namespace, *, cmd: str, expert: dict[str, Any], expert_kind: str,
+             eps: list[Episode], data_path: Path, data_cfg: DataConfig, cfg: TrainConfig, dag: DaggerSettings,
+             ev: EvalConfig, hist: dict[str, Any], dlog: list[dict[str, Any]], total_train: float,
+             acc: tuple[Any, Any], gaps: tuple[Any, Any], selected: str, torch_version: str) -> dict[str, Any]:
+    """The weights' JSON sidecar (and report.json): provenance, data, training, DAgger,
+    accuracy, closed-loop gap and which network is shipped."""
+    n_tr = sum(e.n_train for e in eps)
+    n_all = sum(len(e.features) for e in eps)
+    return {
+        "expert": expert,
         "provenance": {
             "command": cmd,
             "seed": args.seed,
             "git_commit": git_commit(),
-            "torch": torch.__version__,
+            "torch": torch_version,
             "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "training_time_s": total_train,
             "threads": cfg.threads,
@@ -243,25 +223,91 @@ def main(argv: list[str] | None = None) -> int:
                                   f"first {cfg.burn_in} cycles out of the loss (but at run start)",
                      "l2_applied": "Adam weight_decay on weight matrices only (coupled L2 = MATLAB's "
                                    "L2Regularization with BiasL2Factor 0)"},
-        "dagger": {"rounds": rounds, "seconds_per_round": round_s, "epochs_per_round": d_epochs,
-                   "lr_start": hist["final_lr"], "lr_drop_period": max(1, d_epochs // 2),
+        "dagger": {"rounds": dag.rounds, "seconds_per_round": dag.round_s, "epochs_per_round": dag.epochs,
+                   "lr_start": hist["final_lr"], "lr_drop_period": max(1, dag.epochs // 2),
                    "beta": args.dagger_beta, "log": dlog},
         "accuracy": {
             "definition": "NRMSE % = 100 RMSE / (max - min) of the expert's signal, per output "
                           "(controllers_fmu.lpv.nrmse); stateful prediction from reset over each run",
-            "behaviour_cloning": acc0,
-            "after_dagger": acc1,
+            "behaviour_cloning": acc[0],
+            "after_dagger": acc[1],
             "paper": PAPER_ACCURACY,
         },
-        "closed_loop_gap": {"without_dagger": gap0, "with_dagger": gap1, "eval_config": asdict(ev),
+        "closed_loop_gap": {"without_dagger": gaps[0], "with_dagger": gaps[1], "eval_config": asdict(ev),
                             "score_definition": "mean over speeds of |ΔNOx %| + |Δfuel %| + |Δload error pp|"},
         "selected": selected,
     }
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m cosim train-imitation``: data, training, DAgger, export, report."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    import torch
+
+    from .training import accuracy, dagger, train
+
+    t_start = time.perf_counter()
+    out, weights = _output_paths(args)
+    prog = not args.no_progress
+    data_cfg, cfg, dag, ev = _settings(args)
+    expert_kind = _expert_kind(args)
+    mpc_parameters = parse_mpc_parameters(args.mpc_parameter)
+
+    def expert_factory() -> Any:
+        return make_expert(expert_kind, args.svm_lpv, mpc_parameters)
+
+    cmd = command_line(parser, sys.argv[2:] if argv is None else argv)
+    eps, data_path = _expert_data(args, data_cfg, expert_factory, expert_kind, out, cmd)
+
+    # ---- behaviour cloning
+    model, norm, hist = train(eps, cfg, progress=prog)
+    acc0 = accuracy(model, norm, eps)
+    print(f"trained {hist['epochs_run']} epochs on {hist['windows']} windows in {hist['train_time_s']:.1f} s "
+          f"(data loss {hist['final_data_loss']:.4f}, L2 term {hist['final_l2_term']:.4f})")
+    print(format_accuracy("behaviour cloning", acc0))
+    gap0 = None
+    if not args.no_eval:
+        m0 = model
+        gap0 = evaluate_gap(lambda: core_from(m0, norm), expert_factory, data_cfg, ev)
+        print(format_gap("without DAgger", gap0))
+
+    # ---- DAgger
+    dlog: list[dict[str, Any]] = []
+    acc1, gap1 = acc0, None
+    model_bc = model
+    if dag.rounds > 0:
+        import copy
+
+        model = copy.deepcopy(model)
+        model, eps_agg, dlog = dagger(eps, model, norm, cfg, data_cfg, expert_factory, dag.rounds, dag.round_s,
+                                      dag.epochs, beta=args.dagger_beta, progress=prog, lr=hist["final_lr"])
+        acc1 = accuracy(model, norm, eps)
+        print(format_accuracy("after DAgger (on the expert data set)", acc1))
+        if not args.no_eval:
+            m1 = model
+            gap1 = evaluate_gap(lambda: core_from(m1, norm), expert_factory, data_cfg, ev)
+            print(format_gap("with DAgger", gap1))
+    total_train = hist["train_time_s"] + sum(d["train_time_s"] for d in dlog)
+    # ship the DAgger network only if it narrows the closed-loop gap
+    selected = "dagger" if dag.rounds > 0 else "behaviour_cloning"
+    if gap0 is not None and gap1 is not None:
+        s0, s1 = gap_score(gap0), gap_score(gap1)
+        selected = "dagger" if s1 <= s0 else "behaviour_cloning"
+        print(f"gap score (mean over speeds of |ΔNOx %| + |Δfuel %| + |Δload error pp|): "
+              f"without DAgger {s0:.2f}, with DAgger {s1:.2f} -> shipping {selected}")
+        if selected == "behaviour_cloning":
+            model = model_bc
+
+    # ---- export and report
+    info = _sidecar(args, cmd=cmd,
+                    expert=expert_description(expert_factory(), args.svm_lpv if expert_kind == "lpv-mpc" else None),
+                    expert_kind=expert_kind, eps=eps, data_path=data_path, data_cfg=data_cfg, cfg=cfg, dag=dag,
+                    ev=ev, hist=hist, dlog=dlog, total_train=total_train, acc=(acc0, acc1), gaps=(gap0, gap1),
+                    selected=selected, torch_version=torch.__version__)
     export_weights(model, norm, weights, info)
     (out / "report.json").write_text(json.dumps(info, indent=1, default=json_default))
     (out / "report.md").write_text(report_markdown(info, weights))
     print(f"network -> {weights} (+ .json); report -> {out / 'report.json'}; "
           f"training {total_train:.1f} s, total {time.perf_counter() - t_start:.1f} s")
     return 0
-
-
