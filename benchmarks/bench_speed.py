@@ -53,7 +53,7 @@ from controllers_fmu.imitation import ImitationController, default_weights_path 
 from controllers_fmu.lpv import SvmLpvModel  # noqa: E402
 from controllers_fmu.mpc import LpvMpc, MpcConfig  # noqa: E402
 from controllers_fmu.mpc.problem import ocp_cost  # noqa: E402
-from fmu_common.signals import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS  # noqa: E402
+from fmu_common.signals import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, cycle_time_s  # noqa: E402
 
 ART = ROOT / "controllers_fmu" / "artifacts"
 HARNESS = Path(__file__).resolve().parent / "bench_speed_harness.c"
@@ -268,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
         fmus = ensure_built(names)
     else:
         fmus = {n: args.fmu_dir / f"{n}.fmu" for n in names if (args.fmu_dir / f"{n}.fmu").exists()}
-    dt = 120.0 / args.speed  # one engine cycle (two revolutions) [s]
+    dt = cycle_time_s(args.speed)  # one engine cycle (two revolutions) [s]
     fr = rows[: args.fmi_cycles] if args.fmi_cycles else rows
     res["fmi"] = {n: time_fmu(p, fr, dt) for n, p in fmus.items()}
     res["load_average_end"] = os.getloadavg()

@@ -14,6 +14,8 @@ import json, os, sys, logging
 logging.getLogger("cosim.master").propagate = False
 from cosim import master
 from fmpy.fmi2 import FMU2Slave
+from fmu_common.signals import cycle_time_s
+h = cycle_time_s(1500.0)  # one engine cycle at 1500 rpm
 insts = [master.FmuInstance(f"audited{i}", p) for i, p in enumerate(sys.argv[1:])]
 opened = []
 def hook(event, args):
@@ -29,7 +31,7 @@ for i, inst in enumerate(insts):  # the slave modules are imported; now watch a 
     f.instantiate(callbacks=master._callbacks(), loggingOn=True)
     f.setupExperiment(startTime=0.0); f.enterInitializationMode(); f.exitInitializationMode()
     for k in range(5):
-        f.doStep(k * 0.08, 0.08)
+        f.doStep(k * h, h)
     s = f.getFMUState(); f.setFMUState(s); f.freeFMUState(s)
     f.terminate(); f.freeInstance()
     res.append({"root": os.path.realpath(inst._dir), "opened": sorted(set(opened))})

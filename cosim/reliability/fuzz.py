@@ -85,19 +85,21 @@ _TOGETHER = r"""
 import json, logging, sys
 logging.getLogger("cosim.master").propagate = False
 from cosim import master
+from fmu_common.signals import cycle_time_s
+h = cycle_time_s(1500.0)  # one engine cycle at 1500 rpm
 insts = [master.FmuInstance(f"x{i}", p) for i, p in enumerate(sys.argv[1:])]
 for inst in insts:
     inst.initialize(0.0)
 for k in range(20):
     for inst in insts:
-        inst.fmu.doStep(k * 0.08, 0.08)
+        inst.fmu.doStep(k * h, h)
         s = inst.fmu.getFMUState(); inst.fmu.setFMUState(s); inst.fmu.freeFMUState(s)
 for inst in insts[::2]:  # free some, instantiate them again, run, then exit with some still alive
     inst.close()
 again = [master.FmuInstance(f"y{i}", p) for i, p in enumerate(sys.argv[1::2])]
 for inst in again:
     inst.initialize(0.0)
-    inst.fmu.doStep(0.0, 0.08)
+    inst.fmu.doStep(0.0, h)
 print("RESULT " + json.dumps({"n": len(insts)}) + " " + "x" * 20000)  # a large buffered write at exit
 """
 

@@ -129,7 +129,7 @@ class Fuzzer:
         return u, cycle_time_s(u["speed_rpm"])
 
     def time(self) -> float:
-        return self.k * 0.08
+        return self.k * cycle_time_s(1500.0)
 
     def command_bad(self, inst: Any) -> bool:
         """True if the controller's command outputs are non-finite or out of the box."""
