@@ -52,8 +52,10 @@ from controllers_fmu.lpv import (
     one_step,
     simulate,
 )
-from fmu_common.signals import CONSTRAINTS
+from fmu_common.signals import CONSTRAINTS, cycle_time_s
 
+from .identify_figures import fig_a_matrix, fig_a_matrix_speed, fig_bo, fig_compare
+from .markdown import markdown_table
 from .paper import PAPER_ARX_A, PAPER_ARX_B, PAPER_NRMSE
 from .provenance import git_commit, provenance_command, repo_relative
 
@@ -72,7 +74,7 @@ def synthetic_run(n_cycles: int, seed: int, speed_rpm: float = 1500.0) -> pd.Dat
 
     U = syn.aprbs(n_cycles, seed=seed, hold_min=1, hold_max=20)
     X = syn.simulate_true(U, noise_std=0.002, seed=seed + 7)
-    h = 120.0 / speed_rpm
+    h = cycle_time_s(speed_rpm)
     df = pd.DataFrame({"cycle": np.arange(n_cycles), "time_s": np.arange(n_cycles) * h})
     for j, name in enumerate(INPUT_NAMES):
         df[name] = U[:, j]
@@ -111,107 +113,6 @@ def pairs(X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndar
     return X[:-1], U, X[1:]
 
 
-# --------------------------------------------------------------------------- figures
-def _plt() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def fig_bo(history: list[dict[str, Any]], path: Path, objective: str = "free_run") -> None:
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(6, 3.6))
-    from controllers_fmu.lpv.search import J_FAIL
-
-    it = np.array([h["trial"] + 1 for h in history])
-    v = np.array([h["value"] for h in history])
-    ok = v < J_FAIL
-    best = np.array([h["best_so_far"] for h in history])
-    top = 10 ** np.ceil(np.log10(max(v[ok].max() if ok.any() else 1.0, best[np.isfinite(best) & (best < J_FAIL)].max()
-                                     if np.any(best < J_FAIL) else 1.0)))
-    ax.semilogy(it[ok], v[ok], "o", ms=3, alpha=0.6, label="trial J")
-    if (~ok).any():
-        ax.semilogy(it[~ok], np.full((~ok).sum(), top), "rx", ms=5, label="diverged / failed")
-    ax.semilogy(it, np.minimum(best, top), "-", lw=1.5, label="best so far")
-    ax.set_xlabel("Bayesian optimisation iteration [-]")
-    ax.set_ylabel(f"J ({objective.replace('_', '-')} validation MSE, normalised)")
-    ax.grid(alpha=0.3, which="both")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
-def fig_compare(t: np.ndarray, X: np.ndarray, Xa: np.ndarray, Xs: np.ndarray, U: np.ndarray, path: Path,
-                n_show: int = 400) -> None:
-    plt = _plt()
-    lab = {"nox_ppm": "NOx [ppm]", "p_man_kPa": "P_man [kPa]", "torque_Nm": "T_out [N·m]",
-           "fuel_mg": "FQ [mg]", "soi_deg_atdc": "SOI [CAD aTDC]", "vgt_pct_open": "VGT [% open]"}
-    n = min(n_show, len(t))
-    fig, axes = plt.subplots(6, 1, figsize=(9, 12), sharex=True)
-    order = [("nox_ppm", 2), ("p_man_kPa", 1), ("torque_Nm", 0)]
-    for ax, (name, j), letter in zip(axes[:3], order, "abc", strict=True):
-        ax.plot(t[:n], X[:n, j], "k-", lw=1.2, label="plant")
-        ax.plot(t[:n], Xa[:n, j], "-", lw=1.0, label="ARX (linear)")
-        ax.plot(t[:n], Xs[:n, j], "--", lw=1.0, label="SVM-LPV")
-        ax.set_ylabel(f"{letter}) {lab[name]}", fontsize=9)
-    for ax, (name, j), letter in zip(axes[3:], [("fuel_mg", 0), ("soi_deg_atdc", 1), ("vgt_pct_open", 2)],
-                                     "def", strict=True):
-        ax.step(t[:n], U[:n, j], where="post", lw=1.0, color="C2")
-        ax.set_ylabel(f"{letter}) {lab[name]}", fontsize=9)
-    for ax in axes:
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7, ncol=3)
-    axes[-1].set_xlabel("time [s] (unseen test data, free-run simulation)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def _a_grid_figure(A: np.ndarray, X: np.ndarray, Y: np.ndarray, ylabel: str, title: str, path: Path) -> None:
-    """The nine elements of A (T, 3, 3) over a grid X × Y (x: FQ [mg]) as colour maps."""
-    plt = _plt()
-    fig, axes = plt.subplots(3, 3, figsize=(11, 9))
-    for i in range(3):
-        for j in range(3):
-            ax = axes[i, j]
-            im = ax.pcolormesh(X, Y, A[:, i, j].reshape(X.shape), shading="auto", cmap="viridis")
-            fig.colorbar(im, ax=ax)
-            ax.set_title(f"A[{i + 1},{j + 1}]  ({STATE_NAMES[i]} <- {STATE_NAMES[j]})", fontsize=8)
-            if i == 2:
-                ax.set_xlabel("FQ [mg]")
-            if j == 0:
-                ax.set_ylabel(ylabel)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def fig_a_matrix(model: SvmLpvModel, vgt: float, path: Path, n: int = 41) -> None:
-    """A(p) elements over FQ × SOI (the paper's scheduling inputs) at one VGT position."""
-    lo_f, hi_f = CONSTRAINTS["fuel_mg"]
-    lo_s, hi_s = CONSTRAINTS["soi_deg_atdc"]
-    F, S = np.meshgrid(np.linspace(lo_f, hi_f, n), np.linspace(lo_s, hi_s, n))
-    U = np.column_stack([F.ravel(), S.ravel(), np.full(F.size, vgt)])
-    A, _, _ = model.matrices_batch(model.scheduling_batch(U))
-    _a_grid_figure(A, F, S, "SOI [CAD aTDC]", "SVM-LPV A(p) elements over the scheduling inputs (physical units)", path)
-
-
-def fig_a_matrix_speed(model: SvmLpvModel, soi: float, path: Path, n: int = 41) -> None:
-    """A(p) elements of a speed-scheduled model over FQ × speed at one SOI."""
-    lo_f, hi_f = CONSTRAINTS["fuel_mg"]
-    lo_n, hi_n = (float(v[0]) for v in model.exogenous_range())
-    F, N = np.meshgrid(np.linspace(lo_f, hi_f, n), np.linspace(lo_n, hi_n, n))
-    U = np.column_stack([F.ravel(), np.full(F.size, soi), np.full(F.size, 85.0), N.ravel()])
-    A, _, _ = model.matrices_batch(model.scheduling_batch(U))
-    _a_grid_figure(A, F, N, "speed [rpm]",
-                   f"Full-range SVM-LPV A(p) over FQ and speed at SOI {soi:g} CAD aTDC (physical units)", path)
-
-
 # --------------------------------------------------------------------------- main
 def _fmt_matrix(M: np.ndarray) -> list[str]:
     return ["[" + " ".join(f"{v: .4g}" for v in row) + "]" for row in M]
@@ -231,14 +132,13 @@ def speed_nrmse_table(metrics: dict[str, Any]) -> list[str]:
     """Markdown table: free-run NRMSE per model on the unseen constant-speed runs (and the
     full-range test trace) of a ``--full-range`` identification, from its metrics.json."""
     sets = [k for k in next(iter(metrics["models"].values())) if k.startswith("test")]
-    lines = ["| test set | model | torque_Nm | p_man_kPa | nox_ppm |", "|---|---|---|---|---|"]
+    rows = []
     for k in sets:
         label = "speed trace 1000-2500 rpm" if k == "test" else k[5:].replace("rpm", " rpm")
         for name, per in metrics["models"].items():
             fr = per[k]["free_run"]
-            lines.append(f"| {label} | {MODEL_LABELS.get(name, name)} | {fr['torque_Nm']:.2f} | "
-                         f"{fr['p_man_kPa']:.2f} | {fr['nox_ppm']:.2f} |")
-    return lines
+            rows.append([label, MODEL_LABELS.get(name, name), *(f"{fr[s]:.2f}" for s in STATE_NAMES)])
+    return markdown_table(["test set", "model", *STATE_NAMES], rows)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -291,7 +191,8 @@ def main(argv: list[str] | None = None) -> int:
         return _main(list(sys.argv[1:] if argv is None else argv))
 
 
-def _main(argv: list[str]) -> int:
+def _arguments(argv: list[str]) -> argparse.Namespace:
+    """The parsed command line with the defaults that depend on the mode filled in."""
     a = build_parser().parse_args(argv)
     if a.train_cycles is None:
         a.train_cycles = 6000 if a.full_range else 3000
@@ -299,27 +200,15 @@ def _main(argv: list[str]) -> int:
         a.train_cycles, a.val_cycles, a.test_cycles = min(a.train_cycles, 600), min(a.val_cycles, 200), min(a.test_cycles, 200)
         a.trials = min(a.trials, 8)
         a.centers = min(a.centers, 80) if a.centers > 0 else 80
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    art = Path(a.artifacts) if a.artifacts else (out / "artifacts" if a.quick else DEFAULT_ARTIFACTS)
-    from tqdm import tqdm
-
-    from .excitation import FULL_RANGE_SPEED
-
-    exo: tuple[str, ...] = ("speed_rpm",) if a.full_range else ()
-    speed_signal = FULL_RANGE_SPEED if a.full_range else None
     if a.p_index is None:
         a.p_index = [0, 1, 3] if a.full_range else [0, 1]
-    t_all = time.perf_counter()
-    timing: dict[str, float] = {}
-    provenance = {"command": provenance_command("python -m cosim identify", argv), "seed": a.seed,
-                  "git_commit": git_commit(), "source": a.source,
-                  "speed_rpm": "1000-2500 (holds and ramps)" if a.full_range else a.speed_rpm,
-                  "blas_threads_env": {k: os.environ[k] for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")
-                                       if k in os.environ}}
+    return a
 
-    # ---- 1. data
-    t0 = time.perf_counter()
+
+def _data(a: argparse.Namespace, out: Path, exo: tuple[str, ...], speed_signal: dict[str, Any] | None,
+          provenance: dict[str, Any]) -> tuple[dict[str, tuple[int, int]], dict[str, pd.DataFrame], dict[str, Any]]:
+    """Step 1: the excitation runs (or a reused data.csv) by set, written to ``out``, and the
+    scenario record of how they were made (``out/scenario.json``)."""
     sets = {"train": (a.train_cycles, a.seed), "val": (a.val_cycles, a.seed + 1), "test": (a.test_cycles, a.seed + 2)}
     if a.data:
         data = pd.read_csv(a.data)
@@ -338,7 +227,6 @@ def _main(argv: list[str]) -> int:
                 log.info("excitation %s: %d cycles, seed %d", k, a.test_cycles, a.seed + 10 + i)
                 runs[k] = excite(a.source, a.test_cycles + a.warmup, a.seed + 10 + i, n_eval, tuple(a.hold))
         pd.concat([r.assign(set=k) for k, r in runs.items()]).to_csv(out / "data.csv", index=False)
-    timing["data_s"] = time.perf_counter() - t0
     scenario = {"speed_rpm": provenance["speed_rpm"], "source": a.source, "exogenous": list(exo), "warmup_cycles": a.warmup,
                 "hold_cycles": list(a.hold), "bounds": {k: list(CONSTRAINTS[k]) for k in INPUT_NAMES},
                 "sets": {k: {"cycles": int(len(runs[k]) - a.warmup), "seed": s} for k, (_, s) in sets.items()},
@@ -352,55 +240,31 @@ def _main(argv: list[str]) -> int:
                                    speed_signal=None if k.startswith("test_") else speed_signal).to_dict()
             for k, (n, s) in sets.items()}
     (out / "scenario.json").write_text(json.dumps(scenario, indent=2) + "\n")
-    traj = {k: trajectory(r, a.warmup, exo)[:2] for k, r in runs.items()}
-    x, u, xn = pairs(*traj["train"])
-    ranges = {"x_min": x.min(0).tolist(), "x_max": x.max(0).tolist(), "u_min": u.min(0).tolist(),
-              "u_max": u.max(0).tolist()}
+    return sets, runs, scenario
 
-    # ---- 2a. ARX
-    t0 = time.perf_counter()
-    arx_meta = {"provenance": provenance, "scenario": scenario, "states": list(STATE_NAMES),
-                "inputs": list(INPUT_NAMES)}
-    arx = fit_speed_arx(x, u, xn, meta=arx_meta) if a.full_range else fit_arx(x, u, xn, meta=arx_meta)
-    timing["arx_fit_s"] = time.perf_counter() - t0
 
-    # ---- 2b. SVM-LPV with Bayesian optimisation
+def _search_svm_lpv(a: argparse.Namespace, prob: LpvProblem, val: tuple[np.ndarray, np.ndarray]) -> Any:
+    """Step 2b: the Bayesian optimisation of the SVM-LPV hyperparameters, with a progress bar."""
+    from tqdm import tqdm
+
     from controllers_fmu.lpv.search import optimize_hyperparameters
 
-    t0 = time.perf_counter()
-    n_centers = a.centers if a.centers > 0 else None
-    prob = LpvProblem(x, u, xn, p_index=tuple(a.p_index), n_centers=n_centers, exogenous=exo)
-    timing["svm_prepare_s"] = time.perf_counter() - t0
     bar = tqdm(total=a.trials, desc="Bayesian optimisation", unit="trial")
 
     def cb(rec: dict[str, Any]) -> None:
         bar.set_postfix(J=f"{rec['value']:.3g}", best=f"{rec['best_so_far']:.3g}")
         bar.update(1)
 
-    res = optimize_hyperparameters(prob, [traj["val"]], n_trials=a.trials, seed=a.seed, objective=a.objective,
+    res = optimize_hyperparameters(prob, [val], n_trials=a.trials, seed=a.seed, objective=a.objective,
                                    per_state_gamma=not a.shared_gamma, sampler=a.sampler, callback=cb)
     bar.close()
-    timing["bo_s"] = res.seconds
-    timing["bo_trial_median_s"] = float(np.median([h["seconds"] for h in res.history]))
-    svm = res.model
-    svm.meta.update({"provenance": provenance, "scenario": scenario, "states": list(STATE_NAMES),
-                     "inputs": list(INPUT_NAMES)})
-    t0 = time.perf_counter()
-    prob.fit(res.gamma, res.sigma * (1 + 1e-12))  # a fresh fit (no cached features) for the timing
-    timing["svm_fit_s"] = time.perf_counter() - t0
+    return res
 
-    # ---- 3. evaluation
-    Xt, Ut = traj["test"]
-    t_test = trajectory(runs["test"], a.warmup, exo)[2]["time_s"].to_numpy()
-    sims = {"arx": simulate(arx, Xt[0], Ut), "svm_lpv": simulate(svm, Xt[0], Ut)}
-    metrics: dict[str, Any] = {"nrmse_definition": "100 * RMSE / (max - min of the measured signal), per output",
-                               "states": list(STATE_NAMES), "models": {}}
-    models: list[tuple[str, Any]] = [("arx", arx), ("svm_lpv", svm)]
-    if a.full_range:  # the paper-faithful 1500 rpm models beside them, where they are in the artifacts
-        for name, cls, stem in (("arx_1500rpm", ArxModel, "arx_1500rpm"), ("svm_lpv_1500rpm", SvmLpvModel,
-                                                                           "svm_lpv_1500rpm")):
-            if (art / f"{stem}.npz").exists():
-                models.append((name, cls.load(art / stem)))
+
+def _model_nrmse(models: list[tuple[str, Any]], traj: dict[str, tuple[np.ndarray, np.ndarray]],
+                 sets: dict[str, tuple[int, int]]) -> dict[str, Any]:
+    """Step 3: free-run and one-step NRMSE of every model on every data set."""
+    out: dict[str, Any] = {}
     for name, mdl in models:
         per: dict[str, Any] = {}
         for k in sets:
@@ -409,16 +273,12 @@ def _main(argv: list[str]) -> int:
             os_ = nrmse(X[1:], one_step(mdl, X, U))
             per[k] = {"free_run": dict(zip(STATE_NAMES, fr.tolist(), strict=True)),
                       "one_step": dict(zip(STATE_NAMES, os_.tolist(), strict=True))}
-        metrics["models"][name] = per
-    if n_centers is not None and not a.no_dense_check and len(x) <= 3000:
-        t0 = time.perf_counter()
-        dense = LpvProblem(x, u, xn, p_index=tuple(a.p_index), exogenous=exo).fit(res.gamma, res.sigma)
-        timing["dense_fit_s"] = time.perf_counter() - t0
-        fr = nrmse(Xt[1:], simulate(dense, Xt[0], Ut)[1:])
-        metrics["dense_check"] = {"note": "dense dual refitted at the Nyström-optimal (gamma, sigma)",
-                                  "n_centers": int(dense.n_centers),
-                                  "test_free_run": dict(zip(STATE_NAMES, fr.tolist(), strict=True))}
-    # per-call matrices() timing (the MPC hot path)
+        out[name] = per
+    return out
+
+
+def _time_matrices(svm: SvmLpvModel, Ut: np.ndarray, timing: dict[str, float]) -> None:
+    """Per-call ``matrices()`` time (the MPC hot path) at the test data's scheduling points."""
     ps = svm.scheduling_batch(Ut)
     tm = []
     for p in np.vstack([ps] * max(1, 5000 // len(ps))):
@@ -427,6 +287,113 @@ def _main(argv: list[str]) -> int:
         tm.append(time.perf_counter() - t1)
     timing["matrices_median_us"] = float(np.median(tm) * 1e6)
     timing["matrices_p99_us"] = float(np.percentile(tm, 99) * 1e6)
+
+
+def _figures(a: argparse.Namespace, out: Path, res: Any, svm: SvmLpvModel, t_test: np.ndarray, Xt: np.ndarray,
+             Ut: np.ndarray, sims: dict[str, np.ndarray]) -> None:
+    """The BO convergence, the test-data comparison and the A(p) grid figures."""
+    fig_bo(res.history, out / "bo_convergence.png", a.objective)
+    fig_compare(t_test[1:], Xt[1:], sims["arx"][1:], sims["svm_lpv"][1:], Ut, out / "model_comparison.png")
+    if a.full_range:
+        fig_a_matrix_speed(svm, float(np.mean(CONSTRAINTS["soi_deg_atdc"])), out / "a_matrix_fq_speed.png")
+    else:
+        fig_a_matrix(svm, float(np.mean(CONSTRAINTS["vgt_pct_open"])), out / "a_matrix_elements.png")
+
+
+def _print_summary(a: argparse.Namespace, metrics: dict[str, Any], res: Any, svm: SvmLpvModel, n_test: int,
+                   Ab: np.ndarray, Bb: np.ndarray, timing: dict[str, float], paths: tuple[Path, ...],
+                   out: Path) -> None:
+    """The console summary: NRMSE beside the paper's, ARX beside eq. 18, hyperparameters, timing."""
+    if a.full_range:
+        print("\n" + "\n".join(speed_nrmse_table(metrics)))
+    te = {m: metrics["models"][m]["test"]["free_run"] for m in ("arx", "svm_lpv")}
+    print(f"\nTest-data free-run NRMSE [%] (RMSE / range), {a.source} data, {n_test} cycles at "
+          f"{metrics['provenance']['speed_rpm']} rpm")
+    print(f"{'output':>12s} {'SVM-LPV':>9s} {'paper':>7s} {'ARX':>9s} {'paper':>7s}")
+    for s in ("nox_ppm", "torque_Nm", "p_man_kPa"):
+        print(f"{s:>12s} {te['svm_lpv'][s]:9.2f} {PAPER_NRMSE['svm_lpv'][s]:7.2f} {te['arx'][s]:9.2f} "
+              f"{PAPER_NRMSE['arx'][s]:7.2f}")
+    if "dense_check" in metrics:
+        d = metrics["dense_check"]["test_free_run"]
+        print(f"dense dual (N={metrics['dense_check']['n_centers']}) at the same (γ, σ): "
+              + ", ".join(f"{k} {v:.2f}" for k, v in d.items()))
+    print("\nARX vs paper eq. 18 (P_man in bar):")
+    for lab, ours, theirs in (("A", Ab, PAPER_ARX_A), ("B", Bb, PAPER_ARX_B)):
+        for r1, r2 in zip(_fmt_matrix(ours), _fmt_matrix(theirs), strict=True):
+            print(f"  {lab} ours {r1:40s} paper {r2}")
+    print(f"\nbest γ = {np.array2string(np.asarray(res.gamma), precision=3)}, σ = {res.sigma:.4g}, J = {res.value:.4g} "
+          f"(trial {metrics['hyperparameters']['best_trial']} of {a.trials}); centres {svm.n_centers}")
+    print("timing [s]: " + ", ".join(f"{k} {v:.3g}" for k, v in timing.items()))
+    print(f"artifacts: {', '.join(map(str, paths))}\nresults: {out}")
+
+
+def _main(argv: list[str]) -> int:
+    a = _arguments(argv)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    art = Path(a.artifacts) if a.artifacts else (out / "artifacts" if a.quick else DEFAULT_ARTIFACTS)
+    from .excitation import FULL_RANGE_SPEED
+
+    exo: tuple[str, ...] = ("speed_rpm",) if a.full_range else ()
+    speed_signal = FULL_RANGE_SPEED if a.full_range else None
+    t_all = time.perf_counter()
+    timing: dict[str, float] = {}
+    provenance = {"command": provenance_command("python -m cosim identify", argv), "seed": a.seed,
+                  "git_commit": git_commit(), "source": a.source,
+                  "speed_rpm": "1000-2500 (holds and ramps)" if a.full_range else a.speed_rpm,
+                  "blas_threads_env": {k: os.environ[k] for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")
+                                       if k in os.environ}}
+
+    # ---- 1. data
+    t0 = time.perf_counter()
+    sets, runs, scenario = _data(a, out, exo, speed_signal, provenance)
+    timing["data_s"] = time.perf_counter() - t0
+    traj = {k: trajectory(r, a.warmup, exo)[:2] for k, r in runs.items()}
+    x, u, xn = pairs(*traj["train"])
+    ranges = {"x_min": x.min(0).tolist(), "x_max": x.max(0).tolist(), "u_min": u.min(0).tolist(),
+              "u_max": u.max(0).tolist()}
+    meta = {"provenance": provenance, "scenario": scenario, "states": list(STATE_NAMES), "inputs": list(INPUT_NAMES)}
+
+    # ---- 2a. ARX
+    t0 = time.perf_counter()
+    arx = fit_speed_arx(x, u, xn, meta=dict(meta)) if a.full_range else fit_arx(x, u, xn, meta=dict(meta))
+    timing["arx_fit_s"] = time.perf_counter() - t0
+
+    # ---- 2b. SVM-LPV with Bayesian optimisation
+    t0 = time.perf_counter()
+    n_centers = a.centers if a.centers > 0 else None
+    prob = LpvProblem(x, u, xn, p_index=tuple(a.p_index), n_centers=n_centers, exogenous=exo)
+    timing["svm_prepare_s"] = time.perf_counter() - t0
+    res = _search_svm_lpv(a, prob, traj["val"])
+    timing["bo_s"] = res.seconds
+    timing["bo_trial_median_s"] = float(np.median([h["seconds"] for h in res.history]))
+    svm = res.model
+    svm.meta.update(meta)
+    t0 = time.perf_counter()
+    prob.fit(res.gamma, res.sigma * (1 + 1e-12))  # a fresh fit (no cached features) for the timing
+    timing["svm_fit_s"] = time.perf_counter() - t0
+
+    # ---- 3. evaluation
+    Xt, Ut = traj["test"]
+    t_test = trajectory(runs["test"], a.warmup, exo)[2]["time_s"].to_numpy()
+    sims = {"arx": simulate(arx, Xt[0], Ut), "svm_lpv": simulate(svm, Xt[0], Ut)}
+    models: list[tuple[str, Any]] = [("arx", arx), ("svm_lpv", svm)]
+    if a.full_range:  # the paper-faithful 1500 rpm models beside them, where they are in the artifacts
+        for name, cls, stem in (("arx_1500rpm", ArxModel, "arx_1500rpm"), ("svm_lpv_1500rpm", SvmLpvModel,
+                                                                           "svm_lpv_1500rpm")):
+            if (art / f"{stem}.npz").exists():
+                models.append((name, cls.load(art / stem)))
+    metrics: dict[str, Any] = {"nrmse_definition": "100 * RMSE / (max - min of the measured signal), per output",
+                               "states": list(STATE_NAMES), "models": _model_nrmse(models, traj, sets)}
+    if n_centers is not None and not a.no_dense_check and len(x) <= 3000:
+        t0 = time.perf_counter()
+        dense = LpvProblem(x, u, xn, p_index=tuple(a.p_index), exogenous=exo).fit(res.gamma, res.sigma)
+        timing["dense_fit_s"] = time.perf_counter() - t0
+        fr = nrmse(Xt[1:], simulate(dense, Xt[0], Ut)[1:])
+        metrics["dense_check"] = {"note": "dense dual refitted at the Nyström-optimal (gamma, sigma)",
+                                  "n_centers": int(dense.n_centers),
+                                  "test_free_run": dict(zip(STATE_NAMES, fr.tolist(), strict=True))}
+    _time_matrices(svm, Ut, timing)
 
     # the speed-scheduled ARX is compared with paper eq. 18 at 1500 rpm
     arx_1500 = ArxModel(*arx.matrices(np.array([1500.0]))) if a.full_range else arx
@@ -450,38 +417,11 @@ def _main(argv: list[str]) -> int:
             mdl.meta["test_nrmse_free_run_by_set"] = {k: v["free_run"] for k, v in metrics["models"][name].items()
                                                       if k.startswith("test")}
     tag = "full_range" if a.full_range else f"{int(a.speed_rpm)}rpm"
-    p_svm = svm.save(art / f"svm_lpv_{tag}")
-    p_arx = arx.save(art / f"arx_{tag}")
-    fig_bo(res.history, out / "bo_convergence.png", a.objective)
-    fig_compare(t_test[1:], Xt[1:], sims["arx"][1:], sims["svm_lpv"][1:], Ut, out / "model_comparison.png")
-    if a.full_range:
-        fig_a_matrix_speed(svm, float(np.mean(CONSTRAINTS["soi_deg_atdc"])), out / "a_matrix_fq_speed.png")
-    else:
-        fig_a_matrix(svm, float(np.mean(CONSTRAINTS["vgt_pct_open"])), out / "a_matrix_elements.png")
+    paths = (svm.save(art / f"svm_lpv_{tag}"), arx.save(art / f"arx_{tag}"))
+    _figures(a, out, res, svm, t_test, Xt, Ut, sims)
     timing["total_s"] = time.perf_counter() - t_all
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float) + "\n")
-
-    if a.full_range:
-        print("\n" + "\n".join(speed_nrmse_table(metrics)))
-    te = {m: metrics["models"][m]["test"]["free_run"] for m in ("arx", "svm_lpv")}
-    print(f"\nTest-data free-run NRMSE [%] (RMSE / range), {a.source} data, {len(Ut)} cycles at "
-          f"{provenance['speed_rpm']} rpm")
-    print(f"{'output':>12s} {'SVM-LPV':>9s} {'paper':>7s} {'ARX':>9s} {'paper':>7s}")
-    for s in ("nox_ppm", "torque_Nm", "p_man_kPa"):
-        print(f"{s:>12s} {te['svm_lpv'][s]:9.2f} {PAPER_NRMSE['svm_lpv'][s]:7.2f} {te['arx'][s]:9.2f} "
-              f"{PAPER_NRMSE['arx'][s]:7.2f}")
-    if "dense_check" in metrics:
-        d = metrics["dense_check"]["test_free_run"]
-        print(f"dense dual (N={metrics['dense_check']['n_centers']}) at the same (γ, σ): "
-              + ", ".join(f"{k} {v:.2f}" for k, v in d.items()))
-    print("\nARX vs paper eq. 18 (P_man in bar):")
-    for lab, ours, theirs in (("A", Ab, PAPER_ARX_A), ("B", Bb, PAPER_ARX_B)):
-        for r1, r2 in zip(_fmt_matrix(ours), _fmt_matrix(theirs), strict=True):
-            print(f"  {lab} ours {r1:40s} paper {r2}")
-    print(f"\nbest γ = {np.array2string(np.asarray(res.gamma), precision=3)}, σ = {res.sigma:.4g}, J = {res.value:.4g} "
-          f"(trial {metrics['hyperparameters']['best_trial']} of {a.trials}); centres {svm.n_centers}")
-    print("timing [s]: " + ", ".join(f"{k} {v:.3g}" for k, v in timing.items()))
-    print(f"artifacts: {p_svm}, {p_arx}\nresults: {out}")
+    _print_summary(a, metrics, res, svm, len(Ut), Ab, Bb, timing, paths, out)
     return 0
 
 
