@@ -2,6 +2,10 @@
 
 Each command lives in its own module and exposes ``main(argv) -> int``;
 modules are imported only when their command runs.
+
+Exit status: 0 done, 1 a run failed, 2 a bad input (unknown command, a bad option or
+scenario value: one line on stderr, no traceback), 3 a missing optional extra (one
+line naming it). ``--debug`` anywhere on the line shows the traceback as well.
 """
 
 from __future__ import annotations
@@ -9,6 +13,7 @@ from __future__ import annotations
 import importlib
 import logging
 import sys
+import traceback
 
 COMMANDS: dict[str, tuple[str, str]] = {
     "build": ("cosim.build", "build every FMU into build/fmus/"),
@@ -28,8 +33,12 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 
 #: third-party module -> the optional extra of pyproject.toml that installs it
-EXTRAS: dict[str, str] = {"torch": "train", "optuna": "train", "casadi": "reference", "dask": "dask",
-                          "distributed": "dask"}
+#: (tests/test_errors.py checks it against pyproject.toml: a new optional package must be added here)
+EXTRAS: dict[str, str] = {
+    "torch": "train", "functorch": "train", "torchgen": "train", "optuna": "train", "threadpoolctl": "train",
+    "casadi": "reference", "dask": "dask", "distributed": "dask",
+    "pytest": "dev", "py": "dev", "ruff": "dev", "fmu_manipulation_toolbox": "dev", "libcosimpy": "dev",
+}
 
 
 def _usage() -> str:
@@ -40,6 +49,8 @@ def _usage() -> str:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    argv = [a for a in argv if a != "--debug"]
     if not argv or argv[0] in ("-h", "--help"):
         print(_usage())
         return 0
@@ -47,14 +58,24 @@ def main(argv: list[str] | None = None) -> int:
     if name not in COMMANDS:
         print(f"unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
         return 2
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(level=logging.DEBUG if debug else logging.INFO,
+                        format="%(levelname)s %(name)s: %(message)s")
+    from .scenario import InputError
+
     try:
         module = importlib.import_module(COMMANDS[name][0])
         return int(module.main(rest) or 0)
+    except InputError as exc:
+        if debug:
+            traceback.print_exc()
+        print(f"python -m cosim {name}: error: {exc}", file=sys.stderr)
+        return 2
     except ModuleNotFoundError as exc:
         extra = EXTRAS.get((exc.name or "").split(".")[0])
         if extra is None:
             raise
+        if debug:
+            traceback.print_exc()
         print(f"python -m cosim {name}: needs the package {exc.name!r}, from the optional extra '{extra}': "
               f"pip install -e '.[{extra}]' (or '.[all]')", file=sys.stderr)
         return 3

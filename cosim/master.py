@@ -33,6 +33,8 @@ from __future__ import annotations
 
 import ctypes
 import logging
+import math
+import re
 import shutil
 import tempfile
 import time
@@ -44,7 +46,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .scenario import Scenario
+from fmu_common.signals import cycle_time_s
+
+from .scenario import ORDERINGS, InputError, Scenario, check_names, torque_reference_warnings
 
 log = logging.getLogger("cosim.master")
 
@@ -64,7 +68,7 @@ def step_times(speed_rpm: np.ndarray, t0_s: float = 0.0) -> tuple[np.ndarray, np
     speed_rpm = np.asarray(speed_rpm, dtype=float)
     if not np.all(np.isfinite(speed_rpm)) or np.any(speed_rpm <= 0):
         raise ValueError("speed profile must be finite and > 0 rpm in every cycle")
-    h = 120.0 / speed_rpm
+    h = cycle_time_s(speed_rpm)
     n = len(h)
     if np.all(speed_rpm == speed_rpm[0]):
         return t0_s + np.arange(n) * h[0], h
@@ -91,7 +95,7 @@ def resolve_fmu(path: str) -> Path:
         return built[path]
     p = Path(path)
     if not p.exists():
-        raise FileNotFoundError(f"FMU {path!r} is neither a project FMU ({', '.join(ALL_FMUS)}) nor an existing file")
+        raise InputError(f"FMU {path!r} is neither a project FMU ({', '.join(ALL_FMUS)}) nor an existing file")
     return p
 
 
@@ -102,6 +106,57 @@ def resolve_fmu(path: str) -> Path:
 _LOGS: dict[str, deque] = {}
 _CALLBACKS: Any = None
 
+#: a saturation warning of the plant core: "speed_rpm=9000 outside [500, 3000], saturated to 3000"
+_SATURATED = re.compile(r"^(?P<signal>\w+)=(?P<value>\S+) outside \[(?P<lo>[^,\]]+), (?P<hi>[^\]]+)\], "
+                        r"saturated to \S+$")
+_NUMBER = re.compile(r"[-+]?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?")
+
+
+class WarningTally:
+    """An FMU's warnings during one run, kept to be printed once each at its end.
+
+    FMUs log every event (a plant saturating its speed input logs it every cycle), as the
+    FMI standard expects of them, so that any host sees them. This host prints each kind
+    once per run: a saturation once per signal, with its count of cycles and the range of
+    the values seen; any other warning once (the first text) with its count, warnings that
+    differ only in their numbers counting as one kind."""
+
+    def __init__(self, instance: str) -> None:
+        self.instance = instance
+        self.kinds: dict[tuple[str, ...], dict[str, Any]] = {}
+
+    def add(self, text: str) -> None:
+        m = _SATURATED.match(text)
+        if m:
+            key = ("saturated", m["signal"], m["lo"], m["hi"])
+            try:
+                v = float(m["value"])
+            except ValueError:
+                v = math.nan
+        else:
+            key, v = ("other", _NUMBER.sub("#", text)), math.nan
+        k = self.kinds.setdefault(key, {"count": 0, "first": text, "lo": math.inf, "hi": -math.inf})
+        k["count"] += 1
+        if math.isfinite(v):
+            k["lo"], k["hi"] = min(k["lo"], v), max(k["hi"], v)
+
+    def lines(self, n_cycles: int) -> list[str]:
+        """One line per kind of warning."""
+        out = []
+        for key, k in self.kinds.items():
+            if key[0] == "saturated":
+                _, signal, lo, hi = key
+                seen = f"{k['lo']:g}" if k["lo"] == k["hi"] else f"{k['lo']:g} to {k['hi']:g}"
+                out.append(f"{self.instance}: {signal} outside [{lo}, {hi}] in {k['count']} of {n_cycles} cycles "
+                           f"(values {seen}), saturated to the range")
+            else:
+                more = f" ({k['count']} times in {n_cycles} cycles)" if k["count"] > 1 else ""
+                out.append(f"{self.instance}: {k['first']}{more}")
+        return out
+
+
+_TALLIES: dict[str, WarningTally] = {}
+
 
 def _fmu_logger(_env: Any, instance: bytes, status: int, category: bytes, message: bytes) -> None:
     name = instance.decode("utf-8", "replace") if instance else "?"
@@ -109,6 +164,11 @@ def _fmu_logger(_env: Any, instance: bytes, status: int, category: bytes, messag
     lines = _LOGS.get(name)
     if lines is not None:
         lines.append(f"[{category.decode() if category else ''}] {text}")
+    tally = _TALLIES.get(name)
+    if status == 1 and tally is not None:  # fmi2Warning during a run: printed once, at its end
+        tally.add(text)
+        log.debug("%s: %s", name, text)
+        return
     log.log(_FMI_LEVEL.get(status, logging.INFO), "%s: %s", name, text)
 
 
@@ -277,9 +337,6 @@ def _raw_calls(fmu: Any) -> tuple[Any, Any, Any]:
     return tuple(checked(getattr(fmu, n)) for n in names)  # type: ignore[return-value]
 
 
-ORDERINGS = ("gauss-seidel", "jacobi")
-
-
 @dataclass
 class _Plan:
     """One FMU's part of the loop: its buffers, where its inputs come from, its raw calls."""
@@ -308,7 +365,8 @@ def _wire(scenario: Scenario, insts: list[FmuInstance], gen: dict[str, np.ndarra
     for src, _ in scenario.connections:
         s_inst, s_var = src.split(".", 1)
         if s_var not in outs[s_inst]:
-            raise KeyError(f"connection source {src!r}: {s_var!r} is not a Real output of {s_inst}")
+            raise InputError(f"{scenario.where}: connection source {src!r}: {s_var!r} is not a Real output of "
+                             f"{s_inst}; its Real outputs: {', '.join(outs[s_inst])}")
     feeds: dict[str, list[tuple[str, Any]]] = {i.name: [] for i in insts}
     for src, dst in scenario.connections:
         d_inst, d_var = dst.split(".", 1)
@@ -414,21 +472,37 @@ def simulate(scenario: Scenario, progress: bool = False, raise_on_error: bool = 
     """Run ``scenario``; return its :class:`Result` (``result.error`` set if an FMU failed).
 
     ``ordering`` (default: the scenario's, itself ``"gauss-seidel"`` unless set) is
-    ``"gauss-seidel"`` or ``"jacobi"`` (see :func:`_run`)."""
+    ``"gauss-seidel"`` or ``"jacobi"`` (see :func:`_run`). A variable or parameter name the
+    FMUs do not have raises :class:`~cosim.scenario.InputError` before the first step. The
+    FMUs' warnings are printed once per kind at the end of the run (:class:`WarningTally`)
+    and kept in ``result.meta["warnings"]``."""
     ordering = ordering or scenario.ordering
     if ordering not in ORDERINGS:
         raise ValueError(f"unknown ordering {ordering!r}; known: {', '.join(ORDERINGS)}")
     t_wall = time.perf_counter()
     gen = {s.name: scenario.generate(s) for s in scenario.signals}
     t, h = step_times(gen["speed_rpm"], scenario.t0_s)
+    warnings = torque_reference_warnings(scenario, gen)
+    for w in warnings:
+        log.warning("%s", w)
     insts: list[FmuInstance] = []
+    tallies = {ref.name: WarningTally(ref.name) for ref in scenario.fmus}
+    _TALLIES.update(tallies)
+    k_done = 0
     try:
         for ref in scenario.fmus:
             insts.append(FmuInstance(ref.name, resolve_fmu(ref.path), ref.parameters))
+        check_names(scenario, {i.name: i.vars for i in insts})
         for i in insts:
             try:
                 i.initialize(scenario.t0_s)
             except Exception as exc:  # noqa: BLE001 - name the FMU and show its log
+                ref = next(r for r in scenario.fmus if r.name == i.name)
+                if ref.parameters:  # most likely a parameter value the FMU refuses: say which, in one line
+                    last = list(i.log)[-1] if i.log else str(exc)
+                    raise InputError(f"{scenario.where}: fmus[{scenario.fmus.index(ref)}].parameters = "
+                                     f"{ref.parameters!r}: FMU '{i.name}' ({i.path.name}) refused to initialise "
+                                     f"with them: {last}") from exc
                 raise SimulationError(f"FMU '{i.name}' ({i.path.name}) failed to initialise: {exc}\n"
                                       f"its log:\n{i.last_log()}") from exc
         plans = _wire(scenario, insts, gen)
@@ -445,6 +519,14 @@ def simulate(scenario: Scenario, progress: bool = False, raise_on_error: bool = 
     finally:
         for i in insts:
             i.close()
+        for name, tally in tallies.items():
+            if _TALLIES.get(name) is tally:
+                del _TALLIES[name]
+    for tally in tallies.values():
+        for line in tally.lines(k_done):
+            log.warning("%s", line)
+            warnings.append(line)
+    result.meta["warnings"] = warnings
     if error:
         log.error(error)
         if raise_on_error:

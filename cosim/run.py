@@ -1,13 +1,16 @@
 """``python -m cosim run SCENARIO``: run one scenario file through the master.
 
-Writes the record (CSV or Parquet) and the scenario into the output folder,
-prints the summary metrics (see :mod:`cosim.metrics`) and writes the
-paper-style six-panel figure as PNG.
+Writes the record (CSV or Parquet) and the scenario into the output folder
+(default ``results/run/<file name without .toml>/``, relative to the working
+directory), prints the summary metrics (see :mod:`cosim.metrics`) and writes the
+paper-style six-panel figure as PNG. A bad value in the file, or a variable or
+parameter name its FMUs do not have, is one line on stderr and exit status 2.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -15,28 +18,33 @@ from pathlib import Path
 from .master import simulate
 from .metrics import format_summary, summary
 from .plots import six_panel
-from .scenario import load_scenario
+from .scenario import InputError, load_scenario
+
+#: where a command writes by default: results/<command>/ under the working directory
+RESULTS = Path("results")
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m cosim run", description=__doc__.splitlines()[0])
-    ap.add_argument("scenario", type=Path, help="scenario file (.toml or .json)")
-    ap.add_argument("--out", type=Path, default=None, help="output folder (default results/<scenario name>)")
+    ap.add_argument("scenario", type=Path, help="scenario file (.toml or .json; see docs/scenarios.md)")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="output folder (default results/run/<scenario file name>, relative to the working directory)")
+    ap.add_argument("--cycles", type=int, default=None, help="run this many engine cycles instead of n_cycles")
     ap.add_argument("--format", choices=("csv", "parquet"), default="csv")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
-    try:
-        sc = load_scenario(args.scenario)
-    except (OSError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    out = args.out or Path("results") / sc.name
+    sc = load_scenario(args.scenario)
+    if args.cycles is not None:
+        if args.cycles <= 0:
+            raise InputError(f"--cycles {args.cycles} is not allowed; allowed: a positive number of engine cycles")
+        sc = dataclasses.replace(sc, n_cycles=args.cycles)
+    out = args.out or RESULTS / "run" / args.scenario.stem
     res = simulate(sc, progress=not args.no_progress)
     res.write(out, args.format)
     m = summary(res.data)
     (out / "summary.json").write_text(json.dumps(m, indent=2))
-    png = six_panel({sc.name: res.data}, out / "six_panel.png", sc.name)
-    print(f"scenario {sc.name}: {m['cycles']} cycles in {res.wall_s:.2f} s wall")
+    png = six_panel({sc.name: res.data}, out / "six_panel.png", f"{sc.name}: {sc.description or args.scenario.name}")
+    print(f"scenario {sc.name} ({args.scenario}): {m['cycles']} cycles in {res.wall_s:.2f} s wall")
     print(format_summary(m))
     print(f"wrote {out}/ (data.{args.format}, scenario.json, summary.json, {png.name})")
     if res.error:

@@ -4,14 +4,15 @@ A scenario names the FMUs (instance name, FMU file or project FMU name,
 parameters) in **step order**, the connections between their variables
 (``"src_instance.var" -> "dst_instance.var"``), the generated signals
 (speed profile, torque reference, excitation) with their destinations, the
-number of engine cycles and the seed. Example (``cosim/scenarios/bm_1500.toml``)::
+number of engine cycles and the seed. Example (``cosim/scenarios/benchmarkecu_1500.toml``,
+shortened)::
 
-    name = "bm_1500"
+    name = "benchmarkecu_1500rpm"
     n_cycles = 1200
-    seed = 1
+    seed = 20221
     fmus = [
       { name = "ctrl",  path = "BenchmarkECU" },
-      { name = "plant", path = "EnginePlant", parameters = { noise_on = false } },
+      { name = "plant", path = "EnginePlant" },
     ]
     connections = [["plant.torque_Nm", "ctrl.torque_Nm"], ["ctrl.fuel_mg", "plant.fuel_mg"]]
     [signals.speed_rpm]
@@ -19,18 +20,26 @@ number of engine cycles and the seed. Example (``cosim/scenarios/bm_1500.toml``)
     value = 1500.0
     to = ["plant.speed_rpm", "ctrl.speed_rpm"]
 
-Signal kinds: ``constant`` (value), ``random_steps`` (lo, hi, hold_min,
-hold_max, optional seed and initial), ``random_ramps`` (the same plus ramp_min,
-ramp_max: holds joined by linear ramps, a speed trace), ``ramp`` (start, stop), ``file``
-(path, column). A signal without its own seed gets one derived from the
-scenario seed and its name, so the scenario seed alone fixes the run.
+Signal kinds: see :data:`SIGNAL_KINDS` (``constant``, ``random_steps``, ``random_ramps``,
+``ramp``, ``file``). A signal without its own seed gets one derived from the scenario
+seed and its name, so the scenario seed alone fixes the run.
+
+Everything that can be checked without the FMUs is checked when the file loads
+(:func:`load_scenario`): a bad value raises :class:`InputError`, one line naming the
+file, the key, the value and what is allowed. The FMU variable and parameter names are
+checked against the FMUs' model descriptions before the first step
+(:func:`check_names`).
 """
 
 from __future__ import annotations
 
+import difflib
+import functools
 import json
+import math
 import tomllib
 import zlib
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -38,6 +47,48 @@ from typing import Any
 import numpy as np
 
 from . import signals_gen
+
+
+class InputError(ValueError):
+    """A bad value in what the user gave (a scenario file, a command-line option): the
+    message is one line naming where, the key, the value and what is allowed. The command
+    line prints it without a traceback and exits with status 2."""
+
+
+#: signal kind -> (required arguments, optional arguments); integer arguments in _INT_ARGS,
+#: text arguments in _STR_ARGS, every other argument is a number
+SIGNAL_KINDS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "constant": (("value",), ()),
+    "random_steps": (("lo", "hi", "hold_min", "hold_max"), ("seed", "initial")),
+    "random_ramps": (("lo", "hi", "hold_min", "hold_max", "ramp_min", "ramp_max"), ("seed", "initial")),
+    "ramp": (("start", "stop"), ()),
+    "file": (("path", "column"), ()),
+}
+_INT_ARGS = {"hold_min", "hold_max", "ramp_min", "ramp_max", "seed"}
+_STR_ARGS = {"path", "column"}
+ORDERINGS: tuple[str, ...] = ("gauss-seidel", "jacobi")
+#: the top-level keys of a scenario file
+KEYS: tuple[str, ...] = ("name", "n_cycles", "seed", "fmus", "connections", "signals", "t0_s", "description",
+                         "ordering")
+
+
+def bad_value(where: str, key: str, value: Any, allowed: str) -> InputError:
+    """The one-line error for a bad value: ``<where>: <key> = <value>: allowed: <allowed>``."""
+    return InputError(f"{where}: {key} = {value!r} is not allowed; {allowed}")
+
+
+def closest(name: str, allowed: list[str] | tuple[str, ...]) -> str:
+    """`` (did you mean 'x'?)`` for the closest allowed name, or nothing."""
+    near = difflib.get_close_matches(name, list(allowed), n=1)
+    return f" (did you mean {near[0]!r}?)" if near else ""
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
 
 
 @dataclass(frozen=True)
@@ -61,7 +112,11 @@ class SignalSpec:
 
 @dataclass(frozen=True)
 class Scenario:
-    """Everything one closed-loop (or open-loop) run needs."""
+    """Everything one closed-loop (or open-loop) run needs.
+
+    Constructing one checks it (:class:`InputError` on a bad value): every signal is
+    generated once, so a scenario that exists can run (FMU names aside, see
+    :func:`check_names`)."""
 
     name: str
     n_cycles: int
@@ -74,26 +129,80 @@ class Scenario:
     #: "gauss-seidel" (FMUs in turn, each reading the latest outputs) or "jacobi" (all read
     #: the outputs of the previous cycle, then all step); see cosim.master
     ordering: str = "gauss-seidel"
+    #: the file it was loaded from (named in error messages; not part of the scenario's value)
+    source: str = field(default="", compare=False, repr=False)
+
+    @property
+    def where(self) -> str:
+        """What an error message names: the source file, or the scenario."""
+        return self.source or f"scenario {self.name}"
 
     def __post_init__(self) -> None:
-        if self.ordering not in ("gauss-seidel", "jacobi"):
-            raise ValueError(f"scenario {self.name}: ordering must be 'gauss-seidel' or 'jacobi', got {self.ordering!r}")
-        if self.n_cycles <= 0:
-            raise ValueError(f"scenario {self.name}: n_cycles must be positive, got {self.n_cycles}")
+        w = self.where
+        if self.ordering not in ORDERINGS:
+            raise bad_value(w, "ordering", self.ordering, f"allowed: {', '.join(ORDERINGS)}")
+        if not _is_int(self.n_cycles) or self.n_cycles <= 0:
+            raise bad_value(w, "n_cycles", self.n_cycles, "allowed: a positive integer (engine cycles)")
+        if not _is_int(self.seed) or self.seed < 0:
+            raise bad_value(w, "seed", self.seed, "allowed: an integer >= 0")
+        if not _is_number(self.t0_s) or not math.isfinite(self.t0_s):
+            raise bad_value(w, "t0_s", self.t0_s, "allowed: a finite number of seconds")
         names = [f.name for f in self.fmus]
-        if len(set(names)) != len(names):
-            raise ValueError(f"scenario {self.name}: duplicate FMU instance names {names}")
+        if not names:
+            raise bad_value(w, "fmus", [], "allowed: a list of at least one { name, path } table")
+        for i, f in enumerate(self.fmus):
+            if not f.name or "." in f.name:
+                raise bad_value(w, f"fmus[{i}].name", f.name, "allowed: a non-empty instance name without '.'")
+            if names.count(f.name) > 1:
+                raise bad_value(w, f"fmus[{i}].name", f.name, f"allowed: a name used once (names: {names})")
         if not any(s.name == "speed_rpm" for s in self.signals):
-            raise ValueError(f"scenario {self.name}: a 'speed_rpm' signal is required (it sets the step 120/n)")
-        for src, dst in self.connections:
+            raise InputError(f"{w}: signals.speed_rpm is missing; a 'speed_rpm' signal is required "
+                             "(it sets the communication step, one engine cycle = 120/n s)")
+        for i, (src, dst) in enumerate(self.connections):
             for end in (src, dst):
-                inst = end.split(".", 1)[0]
-                if "." not in end or inst not in names:
-                    raise ValueError(f"scenario {self.name}: connection end {end!r} names no FMU instance of {names}")
+                if "." not in end or end.split(".", 1)[0] not in names:
+                    inst = end.split(".", 1)[0]
+                    raise bad_value(w, f"connections[{i}]", [src, dst],
+                                    f"{end!r} names no FMU instance{closest(inst, names)}; allowed: "
+                                    f"'instance.variable' with instance one of {names}")
         for s in self.signals:
-            for dst in s.to:
-                if dst.split(".", 1)[0] not in names:
-                    raise ValueError(f"scenario {self.name}: signal {s.name} goes to {dst!r}, not an FMU of {names}")
+            self._check_signal(s, names)
+
+    def _check_signal(self, s: SignalSpec, names: list[str]) -> None:
+        w, key = self.where, f"signals.{s.name}"
+        if s.kind not in SIGNAL_KINDS:
+            raise bad_value(w, f"{key}.kind", s.kind, f"allowed: {', '.join(SIGNAL_KINDS)}{closest(s.kind, list(SIGNAL_KINDS))}")
+        required, optional = SIGNAL_KINDS[s.kind]
+        for a in required:
+            if a not in s.args:
+                raise InputError(f"{w}: {key}.{a} is missing; kind {s.kind!r} needs {', '.join(required)}")
+        for a, v in s.args.items():
+            if a not in required and a not in optional:
+                raise bad_value(w, f"{key}.{a}", v, f"kind {s.kind!r} takes {', '.join((*required, *optional))}")
+            if a == "initial" and v is None:
+                continue
+            ok = (_is_int(v) and v >= 0) if a in _INT_ARGS else isinstance(v, str) if a in _STR_ARGS else (
+                _is_number(v) and math.isfinite(v))
+            if not ok:
+                what = "an integer >= 0" if a in _INT_ARGS else "text" if a in _STR_ARGS else "a finite number"
+                raise bad_value(w, f"{key}.{a}", v, f"allowed: {what}")
+        if not s.to:
+            raise bad_value(w, f"{key}.to", list(s.to), "allowed: a list of 'instance.variable' destinations")
+        for dst in s.to:
+            if "." not in dst or dst.split(".", 1)[0] not in names:
+                raise bad_value(w, f"{key}.to", list(s.to),
+                                f"{dst!r} names no FMU instance; allowed: 'instance.variable' with instance one of {names}")
+        try:
+            x = self.generate(s)
+        except (ValueError, OSError, KeyError) as exc:
+            raise InputError(f"{w}: {key} (kind {s.kind!r}) cannot be generated: {exc}") from exc
+        bad = ~np.isfinite(x) | (x <= 0) if s.name == "speed_rpm" else ~np.isfinite(x)
+        if bad.any():
+            k = int(np.argmax(bad))
+            shown = f"{key}.value" if s.kind == "constant" else key
+            value = s.args["value"] if s.kind == "constant" else float(x[k])
+            allowed = "allowed: a speed > 0 rpm in every cycle" if s.name == "speed_rpm" else "allowed: finite values"
+            raise bad_value(w, shown, value, f"{allowed} (cycle {k} gives {x[k]:g})")
 
     # ---------------------------------------------------------------- signals
     def signal_seed(self, spec: SignalSpec) -> int:
@@ -122,11 +231,12 @@ class Scenario:
             return signals_gen.ramp(n, float(a["start"]), float(a["stop"]))
         if spec.kind == "file":
             return signals_gen.from_file(a["path"], a["column"], n)
-        raise ValueError(f"signal {spec.name}: unknown kind {spec.kind!r} (constant, random_steps, random_ramps, ramp, file)")
+        raise bad_value(self.where, f"signals.{spec.name}.kind", spec.kind, f"allowed: {', '.join(SIGNAL_KINDS)}")
 
     # ---------------------------------------------------------------- (de)serialisation
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
+        d.pop("source")
         d["signals"] = {s.name: {"kind": s.kind, "to": list(s.to), **s.args} for s in self.signals}
         d["connections"] = [list(c) for c in self.connections]
         return d
@@ -136,37 +246,122 @@ class Scenario:
         Path(path).write_text(json.dumps(self.to_dict(), indent=2, sort_keys=False))
 
 
-def scenario_from_dict(d: dict[str, Any]) -> Scenario:
-    """Build a :class:`Scenario` from the plain dict a TOML/JSON file holds."""
-    known = {"name", "n_cycles", "seed", "fmus", "connections", "signals", "t0_s", "description", "ordering"}
-    unknown = set(d) - known
-    if unknown:
-        raise ValueError(f"scenario: unknown keys {sorted(unknown)}; known: {sorted(known)}")
-    try:
-        fmus = tuple(FmuRef(f["name"], str(f["path"]), dict(f.get("parameters", {}))) for f in d["fmus"])
-        signals = []
-        for name, s in dict(d.get("signals", {})).items():
-            s = dict(s)
-            kind, to = s.pop("kind"), s.pop("to")
-            signals.append(SignalSpec(name, kind, tuple(to), s))
-        return Scenario(
-            name=str(d["name"]), n_cycles=int(d["n_cycles"]), seed=int(d["seed"]), fmus=fmus,
-            connections=tuple((str(a), str(b)) for a, b in d.get("connections", [])),
-            signals=tuple(signals), t0_s=float(d.get("t0_s", 0.0)), description=str(d.get("description", "")),
-            ordering=str(d.get("ordering", "gauss-seidel")),
-        )
-    except KeyError as exc:
-        raise ValueError(f"scenario: missing required key {exc}") from exc
+def _table(where: str, key: str, value: Any) -> dict[str, Any]:
+    if not isinstance(value, Mapping):
+        raise bad_value(where, key, value, "allowed: a table (TOML) / object (JSON)")
+    return dict(value)
+
+
+def _fmu_ref(where: str, i: int, f: Any) -> FmuRef:
+    f = _table(where, f"fmus[{i}]", f)
+    for k in f:
+        if k not in ("name", "path", "parameters"):
+            raise bad_value(where, f"fmus[{i}].{k}", f[k], "an FMU entry takes name, path, parameters")
+    for k in ("name", "path"):
+        if not isinstance(f.get(k), str):
+            raise bad_value(where, f"fmus[{i}].{k}", f.get(k), "allowed: text")
+    from .build import ALL_FMUS
+
+    path = f["path"]
+    if path not in ALL_FMUS and not Path(path).is_file():
+        raise bad_value(where, f"fmus[{i}].path", path, f"allowed: a project FMU ({', '.join(ALL_FMUS)})"
+                        f"{closest(path, ALL_FMUS)} or the path of an existing .fmu file")
+    return FmuRef(f["name"], path, _table(where, f"fmus[{i}].parameters", f.get("parameters", {})))
+
+
+def scenario_from_dict(d: dict[str, Any], source: str = "") -> Scenario:
+    """Build a :class:`Scenario` from the plain dict a TOML/JSON file holds (``source``: the
+    file, named in error messages); every bad value raises :class:`InputError`."""
+    where = source or "scenario"
+    d = _table(where, "(top level)", d)
+    for k in d:
+        if k not in KEYS:
+            raise bad_value(where, k, d[k], f"unknown key{closest(k, KEYS)}; known keys: {', '.join(KEYS)}")
+    for k in ("name", "n_cycles", "seed", "fmus"):
+        if k not in d:
+            raise InputError(f"{where}: the key {k!r} is missing (required: name, n_cycles, seed, fmus, signals)")
+    for k in ("name", "description", "ordering"):
+        if k in d and not isinstance(d[k], str):
+            raise bad_value(where, k, d[k], "allowed: text")
+    if not isinstance(d["fmus"], list):
+        raise bad_value(where, "fmus", d["fmus"], "allowed: a list of { name, path, parameters } tables")
+    fmus = tuple(_fmu_ref(where, i, f) for i, f in enumerate(d["fmus"]))
+    conns = d.get("connections", [])
+    if not isinstance(conns, list):
+        raise bad_value(where, "connections", conns, "allowed: a list of [source, destination] pairs")
+    for i, c in enumerate(conns):
+        if not (isinstance(c, list) and len(c) == 2 and all(isinstance(x, str) for x in c)):
+            raise bad_value(where, f"connections[{i}]", c, "allowed: [\"src_instance.output\", \"dst_instance.input\"]")
+    signals = []
+    for name, s in _table(where, "signals", d.get("signals", {})).items():
+        s = _table(where, f"signals.{name}", s)
+        for k in ("kind", "to"):
+            if k not in s:
+                raise InputError(f"{where}: signals.{name}.{k} is missing (a signal needs kind and to)")
+        kind, to = s.pop("kind"), s.pop("to")
+        if not isinstance(to, list) or not all(isinstance(x, str) for x in to):
+            raise bad_value(where, f"signals.{name}.to", to, "allowed: a list of 'instance.variable' destinations")
+        signals.append(SignalSpec(name, str(kind), tuple(to), s))
+    t0 = d.get("t0_s", 0.0)
+    return Scenario(
+        name=d["name"], n_cycles=d["n_cycles"], seed=d["seed"], fmus=fmus,
+        connections=tuple((a, b) for a, b in conns), signals=tuple(signals),
+        t0_s=float(t0) if _is_int(t0) else t0, description=d.get("description", ""),
+        ordering=d.get("ordering", "gauss-seidel"), source=source,
+    )
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Load a scenario from a ``.toml`` or ``.json`` file."""
+    """Load a scenario from a ``.toml`` or ``.json`` file (:class:`InputError` on a bad
+    file or value, one line naming the file and the key)."""
     path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"scenario file {path} does not exist")
-    text = path.read_text()
-    d = tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
-    return scenario_from_dict(d)
+    if not path.is_file():
+        raise InputError(f"{path}: the scenario file does not exist")
+    if path.suffix not in (".toml", ".json"):
+        raise bad_value(str(path), "(file type)", path.suffix, "allowed: .toml or .json")
+    try:
+        text = path.read_text()
+        d = tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not valid {path.suffix[1:].upper()}: {exc}") from exc
+    return scenario_from_dict(d, str(path))
+
+
+def check_names(scenario: Scenario, variables: Mapping[str, Mapping[str, Any]]) -> None:
+    """Check the scenario's variable and parameter names against the FMUs' model
+    descriptions: ``variables`` maps each instance to ``{name: fmpy ScalarVariable}``.
+    A connection goes from an output to an input, a signal to an input, a parameter
+    names a parameter (or input) of a matching type; :class:`InputError` otherwise."""
+    w = scenario.where
+
+    def names(inst: str, causalities: tuple[str, ...]) -> list[str]:
+        return [n for n, v in variables[inst].items() if v.causality in causalities]
+
+    def check(key: str, shown: Any, end: str, causalities: tuple[str, ...], what: str) -> None:
+        inst, var = end.split(".", 1)
+        allowed = names(inst, causalities)
+        if var not in allowed:
+            raise bad_value(w, key, shown, f"{inst} has no {what} {var!r}{closest(var, allowed)}; "
+                            f"its {what}s: {', '.join(allowed)}")
+
+    for i, (src, dst) in enumerate(scenario.connections):
+        check(f"connections[{i}]", [src, dst], src, ("output",), "output")
+        check(f"connections[{i}]", [src, dst], dst, ("input",), "input")
+    for s in scenario.signals:
+        for dst in s.to:
+            check(f"signals.{s.name}.to", list(s.to), dst, ("input",), "input")
+    types = {"Real": _is_number, "Integer": _is_int, "Enumeration": _is_int,
+             "Boolean": lambda v: isinstance(v, bool), "String": lambda v: isinstance(v, str)}
+    for i, f in enumerate(scenario.fmus):
+        settable = names(f.name, ("parameter", "input"))
+        for p, v in f.parameters.items():
+            key = f"fmus[{i}].parameters.{p}"
+            if p not in settable:
+                raise bad_value(w, key, v, f"{f.name} ({Path(f.path).name}) has no parameter {p!r}{closest(p, settable)};"
+                                f" its parameters: {', '.join(names(f.name, ('parameter',)))}")
+            t = variables[f.name][p].type
+            if not types.get(t, lambda _v: True)(v):
+                raise bad_value(w, key, v, f"allowed: a {t} value")
 
 
 CONTROLLER_WIRING: tuple[tuple[str, str], ...] = (
@@ -226,3 +421,52 @@ def closed_loop(
                        {"lo": torque_lo_Nm, "hi": torque_hi_Nm, "hold_min": hold_min, "hold_max": hold_max}),
         ),
     )
+
+
+#: the speed grid [rpm] on which the plant's maximum torque is evaluated and interpolated
+_TMAX_GRID_RPM = 100.0
+
+
+@functools.lru_cache(maxsize=256)
+def plant_max_torque_Nm(speed_rpm: float) -> float:
+    """The plant core's (:mod:`fmus.engine`, default parameters, noise off) steady-state
+    torque at the controllers' maximum fuel (the upper ``fuel_mg`` constraint, 80 mg) and
+    the earliest allowed injection, the best of three VGT openings over the allowed range:
+    the most torque a controller of this project can ask of the plant at that speed."""
+    from fmu_common.signals import CONSTRAINTS
+    from fmus.engine import steady_state
+
+    fuel_mg = CONSTRAINTS["fuel_mg"][1]
+    soi = CONSTRAINTS["soi_deg_atdc"][0]
+    lo, hi = CONSTRAINTS["vgt_pct_open"]
+    return max(float(steady_state(fuel_mg, soi, v, speed_rpm)["torque_Nm"]) for v in (lo, (lo + hi) / 2, hi))
+
+
+def _drives_the_plant(scenario: Scenario) -> bool:
+    return any(f.path == "EnginePlant" or Path(f.path).name == "EnginePlant.fmu" for f in scenario.fmus)
+
+
+def torque_reference_warnings(scenario: Scenario, generated: Mapping[str, np.ndarray] | None = None) -> list[str]:
+    """A one-line warning when the ``torque_ref_Nm`` signal of a scenario that drives the
+    project's EnginePlant asks for more torque than :func:`plant_max_torque_Nm` at that
+    cycle's speed (interpolated on a 100 rpm grid); nothing otherwise."""
+    spec = next((s for s in scenario.signals if s.name == "torque_ref_Nm"), None)
+    if spec is None or not _drives_the_plant(scenario):
+        return []
+    gen = dict(generated or {})
+    ref = gen.get("torque_ref_Nm", scenario.generate(spec))
+    speed = gen.get("speed_rpm", scenario.generate(next(s for s in scenario.signals if s.name == "speed_rpm")))
+    from fmu_common.signals import CONSTRAINTS
+    from fmus.engine import INPUT_LIMITS
+
+    n = np.clip(speed, *INPUT_LIMITS["speed_rpm"])  # the plant saturates its speed input to this range
+    grid = np.arange(math.floor(float(n.min()) / _TMAX_GRID_RPM) * _TMAX_GRID_RPM,
+                     math.ceil(float(n.max()) / _TMAX_GRID_RPM) * _TMAX_GRID_RPM + _TMAX_GRID_RPM / 2, _TMAX_GRID_RPM)
+    tmax = np.interp(n, grid, [plant_max_torque_Nm(float(g)) for g in grid])
+    over = ref > tmax
+    if not over.any():
+        return []
+    k = int(np.argmax(ref - tmax))
+    return [f"{scenario.where}: signals.torque_ref_Nm asks for more torque than the plant can give in "
+            f"{int(over.sum())} of {len(ref)} cycles (up to {ref[k]:.0f} N·m at {speed[k]:.0f} rpm, where the plant's "
+            f"maximum is {tmax[k]:.0f} N·m at {CONSTRAINTS['fuel_mg'][1]:g} mg fuel); the controllers will saturate there"]

@@ -17,7 +17,6 @@ variable step size, which SSP's fixed-step masters do not have.
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import zipfile
 from pathlib import Path
@@ -28,7 +27,7 @@ from fmpy import read_model_description
 
 from .build import SHELL, FmuSpec, build_fmu
 from .master import resolve_fmu, step_times
-from .scenario import Scenario, load_scenario
+from .scenario import Scenario, check_names, load_scenario
 
 SOURCE = "signals"  #: instance name of the signal player in the SSP
 SIGNAL_SOURCE = FmuSpec("ScenarioSignals", "fmu_common/scenariosignals_slave.py", "scenariosignals_pkg",
@@ -138,6 +137,8 @@ def export_ssp(scenario: Scenario, out: str | Path) -> Path:
     out = Path(out)
     table, step_s = signal_table(scenario)
     fmus = {f.name: resolve_fmu(f.path) for f in scenario.fmus}
+    check_names(scenario, {name: {v.name: v for v in read_model_description(str(p)).modelVariables}
+                           for name, p in fmus.items()})
     with tempfile.TemporaryDirectory(prefix="ssp_") as tmp:
         (Path(tmp) / "signals.csv").write_text(table)
         fmus[SOURCE] = build_fmu(SIGNAL_SOURCE, Path(tmp) / "fmus", force=True, artifact_dir=Path(tmp))
@@ -155,11 +156,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("scenario", type=Path, help="scenario file (.toml or .json)")
     ap.add_argument("out", type=Path, help="the .ssp archive to write")
     a = ap.parse_args(argv)
-    try:
-        path = export_ssp(load_scenario(a.scenario), a.out)
-    except (ValueError, KeyError, FileNotFoundError) as exc:
-        print(f"export-ssp: {exc}", file=sys.stderr)
-        return 2
+    path = export_ssp(load_scenario(a.scenario), a.out)  # a bad input: InputError, one line from cosim.__main__
     print(f"{path}: SystemStructure.ssd + FMUs (open it in an SSP tool, e.g. libcosim)")
     return 0
 

@@ -131,7 +131,7 @@ to = ["plant.fuel_mg"]
     ({"n_cycles": 0}, "n_cycles"),
     ({"signals": {}}, "speed_rpm"),
     ({"connections": [["nope.x", "plant.fuel_mg"]]}, "names no FMU"),
-    ({"bogus": 1}, "unknown keys"),
+    ({"bogus": 1}, "unknown key"),
 ])
 def test_bad_scenarios_get_clear_errors(bad, msg):
     d = {"name": "x", "n_cycles": 5, "seed": 0, "fmus": [{"name": "plant", "path": "EnginePlant"}],
