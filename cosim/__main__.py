@@ -18,6 +18,7 @@ import traceback
 COMMANDS: dict[str, tuple[str, str]] = {
     "build": ("cosim.build", "build every FMU into build/fmus/"),
     "run": ("cosim.run", "run one scenario file through the master"),
+    "scenarios": ("cosim.scenario_files", "write cosim/scenarios/*.toml from the comparison's table (--check)"),
     "maps": ("cosim.plant_maps", "write the plant's steady-state maps (CSV, PNG)"),
     "calibration": ("cosim.plant_calibration", "print how close the plant comes to its calibration targets"),
     "calibrate-benchmark": ("cosim.benchmark_calibration", "regenerate the benchmark controller's maps"),

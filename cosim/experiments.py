@@ -13,9 +13,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +29,7 @@ from .executor import make_executor, run_scenarios
 from .metrics import relative_to_benchmark, summary
 from .paper import PAPER_NRMSE, PAPER_TABLE
 from .plots import six_panel
-from .scenario import TRANSIENT_SPEED, closed_loop
+from .scenario import TRANSIENT_SPEED, Scenario, bad_value, closed_loop, closest
 
 #: controller label -> FMU name
 CONTROLLERS: dict[str, str] = {
@@ -56,16 +58,84 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
 TRANSIENT_RUNS: tuple[str, ...] = ("BM", "LMPC", "LPV-MPC", "LPV-MPC (full range)", "Imitative LPV-MPC",
                                    "Imitative LPV-MPC (full range)")
 TRANSIENT_CYCLES = 3000
-TRANSIENT = "transient"  #: the key of the transient speed-and-load runs
 SPEEDS_RPM: tuple[float, ...] = (1500.0, 1200.0)
 #: The seed of the evaluation torque reference; no identification or training run uses it.
 UNSEEN_SEED = 20221
 N_CYCLES = 1200
+#: the shipped scenario files, generated from this table (``python -m cosim scenarios``)
+SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+#: controller label -> the stem of its shipped scenario files (``<stem>_<speed>.toml``,
+#: ``transient_<stem>.toml``); the C network runs the same scenarios as ImitationMPC
+FILE_STEMS: dict[str, str] = {"BM": "benchmarkecu", "LMPC": "linearmpc", "LPV-MPC": "lpvmpc",
+                              "Imitative LPV-MPC": "imitationmpc", "LPV-MPC (full range)": "lpvmpc_full_range",
+                              "Imitative LPV-MPC (full range)": "imitationmpc_full_range"}
 
+
+@dataclass(frozen=True)
+class Case:
+    """One scenario of the comparison: a name (the table's ``scenario`` column, the figure and
+    folder names) and a speed, kept apart. ``speed_rpm`` is the constant speed, or None on
+    the transient scenario, whose speed is the generated signal :data:`TRANSIENT_SPEED`."""
+
+    name: str
+    speed_rpm: float | None
+
+    @classmethod
+    def constant(cls, speed_rpm: float) -> Case:
+        return cls(f"{int(speed_rpm)}rpm", float(speed_rpm))
+
+    @property
+    def speed(self) -> float | dict[str, Any]:
+        """What :func:`cosim.scenario.closed_loop` takes: a speed, or a speed signal's arguments."""
+        return TRANSIENT_SPEED if self.speed_rpm is None else self.speed_rpm
+
+    @property
+    def where(self) -> str:
+        return "on the transient speed-and-load scenario" if self.speed_rpm is None else f"at {self.speed_rpm:.0f} rpm"
+
+
+TRANSIENT = Case("transient", None)  #: the transient speed-and-load scenario
+
+
+def slug(label: str, case_name: str, prefix: str = "") -> str:
+    """A file-system name for one controller's run of one scenario ("LPV_MPC_1500rpm")."""
+    keep = "_".join("".join(c if c.isalnum() else " " for c in label).split())
+    return f"{prefix}{keep}_{case_name}"
+
+
+def compare_scenario(label: str, fmu: str, case: Case, n_cycles: int, seed: int = UNSEEN_SEED,
+                     plant: str = "EnginePlant", controller_parameters: dict[str, Any] | None = None,
+                     plant_parameters: dict[str, Any] | None = None) -> Scenario:
+    """The comparison's closed loop of one controller on one scenario: the one definition the
+    compare, the trade-off and the shipped scenario files are built from."""
+    return closed_loop(fmu, case.speed, n_cycles, seed, plant_parameters=plant_parameters,
+                       controller_parameters=controller_parameters, name=slug(label, case.name), plant=plant)
+
+
+def shipped_scenarios() -> dict[str, tuple[Scenario, str]]:
+    """File stem -> (scenario, what it is in the comparison) of every shipped scenario file,
+    with project FMU names (built on demand by the master)."""
+    out: dict[str, tuple[Scenario, str]] = {}
+    runs = {label: (fmu, {}) for label, fmu in CONTROLLERS.items() if label in FILE_STEMS} | FULL_RANGE
+    for label, (fmu, params) in runs.items():
+        cases = [(Case.constant(s), N_CYCLES) for s in SPEEDS_RPM] if label in CONTROLLERS else []
+        cases += [(TRANSIENT, TRANSIENT_CYCLES)] if label in TRANSIENT_RUNS else []
+        for case, n in cases:
+            stem = f"{FILE_STEMS[label]}_{int(case.speed_rpm)}" if case.speed_rpm else f"transient_{FILE_STEMS[label]}"
+            sc = compare_scenario(label, fmu, case, n, controller_parameters=params)
+            what = (f"{label} ({fmu}.fmu{''.join(f', {k} = {v}' for k, v in params.items())}) with EnginePlant "
+                    f"{case.where}, the comparison's unseen random step torque reference (seed {UNSEEN_SEED})")
+            out[stem] = (replace(sc, description=what), f"the run of {label} on the scenario {case.name} in python -m cosim compare")
+    return out
 
 
 def available_controllers(wanted: list[str] | None = None) -> dict[str, str]:
-    """Controllers whose FMU can be built (code and artifacts present); warns about the rest."""
+    """Controllers whose FMU can be built (code and artifacts present); warns about the rest.
+    A wanted name that is neither a label nor an FMU name is an :class:`InputError`."""
+    for w in wanted or []:
+        if w not in CONTROLLERS and w not in CONTROLLERS.values():
+            raise bad_value("compare", "--controllers", w, f"allowed: {', '.join(CONTROLLERS)} (labels) or "
+                            f"{', '.join(CONTROLLERS.values())} (FMU names){closest(w, list(CONTROLLERS))}")
     out = {}
     for label, fmu in CONTROLLERS.items():
         if wanted and label not in wanted and fmu not in wanted:
@@ -92,10 +162,10 @@ def run_comparison(
     fmu_dir: Path | None = None,
     variants: dict[str, tuple[str, dict[str, Any]]] | None = None,
     transient_cycles: int = 0,
-) -> dict[float | str, dict[str, Any]]:
-    """Run every controller at every speed; return {speed: {label: Result}}.
+) -> dict[Case, dict[str, Any]]:
+    """Run every controller at every speed; return {case: {label: Result}}.
 
-    ``transient_cycles > 0`` adds the transient speed-and-load scenario (key ``"transient"``:
+    ``transient_cycles > 0`` adds the transient speed-and-load scenario (:data:`TRANSIENT`:
     :data:`cosim.scenario.TRANSIENT_SPEED` and the same random step torque reference) for the
     controllers of :data:`TRANSIENT_RUNS`.
 
@@ -104,58 +174,50 @@ def run_comparison(
     controllers = controllers or available_controllers()
     if "BM" not in controllers:
         raise RuntimeError("the benchmark controller (BenchmarkECU) is needed for the relative table")
+    for s in speeds:
+        if not (math.isfinite(s) and s > 0):
+            raise bad_value("compare", "--speeds", s, "allowed: speeds > 0 rpm")
+    for key, v, low in (("--cycles", n_cycles, 1), ("--transient-cycles", transient_cycles, 0)):
+        if v < low:
+            raise bad_value("compare", key, v, f"allowed: an integer >= {low}")
     variants = {} if variants is None else {k: v for k, v in variants.items() if v[0] in controllers.values()}
     names = ["EnginePlant", *controllers.values()]
     if fmu_dir is None:
         paths = {k: str(v) for k, v in ensure_built(names).items()}
     else:
         paths = {n: str(Path(fmu_dir) / f"{n}.fmu") for n in names}
-        missing = [p for p in paths.values() if not Path(p).exists()]
+        missing = [Path(p).name for p in paths.values() if not Path(p).exists()]
         if missing:
-            raise FileNotFoundError(f"FMUs missing in {fmu_dir}: {missing}")
+            raise bad_value("compare", "--fmu-dir", str(fmu_dir), f"it lacks {', '.join(missing)}")
     runs = {label: (fmu, {}) for label, fmu in controllers.items()} | variants
-    jobs = [(s, label, closed_loop(paths[fmu], s, n_cycles, seed, plant_parameters=plant_parameters,
-                                   controller_parameters=params, name=_slug(label, s), plant=paths["EnginePlant"]))
-            for s in speeds for label, (fmu, params) in runs.items()]
-    if transient_cycles > 0:
-        jobs += [(TRANSIENT, label, closed_loop(paths[fmu], TRANSIENT_SPEED, transient_cycles, seed,
-                                                plant_parameters=plant_parameters, controller_parameters=params,
-                                                name=_slug(label, TRANSIENT), plant=paths["EnginePlant"]))
-                 for label, (fmu, params) in runs.items() if label in TRANSIENT_RUNS]
+    cases = [(Case.constant(s), n_cycles) for s in speeds] + ([(TRANSIENT, transient_cycles)] if transient_cycles else [])
+    jobs = [(case, label, compare_scenario(label, paths[fmu], case, n, seed, paths["EnginePlant"], params,
+                                           plant_parameters))
+            for case, n in cases for label, (fmu, params) in runs.items()
+            if case.speed_rpm is not None or label in TRANSIENT_RUNS]
     with make_executor(executor, address, max_workers=min(len(jobs), os.cpu_count() or 1)) as ex:
         results = run_scenarios([j[2] for j in jobs], ex, progress)
-    out: dict[float | str, dict[str, Any]] = {s: {} for s in speeds}
-    if transient_cycles > 0:
-        out[TRANSIENT] = {}
-    for (s, label, _), res in zip(jobs, results, strict=True):
+    out: dict[Case, dict[str, Any]] = {case: {} for case, _ in cases}
+    for (case, label, _), res in zip(jobs, results, strict=True):
         if res.error:
-            where = s if isinstance(s, str) else f"{s:.0f} rpm"
-            print(f"warning: {label} at {where} stopped early: {res.error}", file=sys.stderr)
-        out[s][label] = res
+            print(f"warning: {label} {case.where} stopped early: {res.error}", file=sys.stderr)
+        out[case][label] = res
     return out
 
 
-def _speed_key(speed: float | str) -> int | str:
-    """The table's speed_rpm entry: the speed as an integer, or the scenario name (``"transient"``)."""
-    return speed if isinstance(speed, str) else int(speed)
-
-
-def _slug(label: str, speed: float | str) -> str:
-    keep = "".join(c if c.isalnum() else "_" for c in label).strip("_")
-    return f"{keep}_{speed}" if isinstance(speed, str) else f"{keep}_{int(speed)}rpm"
-
-
-def results_table(runs: dict[float, dict[str, Any]]) -> pd.DataFrame:
-    """The paper's table recomputed, with the paper's numbers beside ours."""
+def results_table(runs: dict[Case, dict[str, Any]]) -> pd.DataFrame:
+    """The paper's table recomputed, with the paper's numbers beside ours (NaN where the
+    paper has none). ``scenario``: the case's name; ``speed_rpm``: its constant speed, empty
+    on the transient scenario."""
     rows = []
-    for s, by in runs.items():
+    for case, by in runs.items():
         bm = summary(by["BM"].data)
         for label, res in by.items():
             m = summary(res.data)
             rel = relative_to_benchmark(m, bm)
-            paper = PAPER_TABLE.get(s, {}).get(label, (np.nan,) * 4)
+            paper = PAPER_TABLE.get(case.speed_rpm or -1.0, {}).get(label, (np.nan,) * 4)
             rows.append({
-                "speed_rpm": _speed_key(s), "controller": label,
+                "scenario": case.name, "speed_rpm": _speed_cell(case), "controller": label,
                 "NOx_pct": rel["nox_pct"], "paper_NOx_pct": paper[0],
                 "FQ_pct": rel["fq_pct"], "paper_FQ_pct": paper[1],
                 "load_error_pct": rel["load_error_pct"], "paper_load_error_pct": paper[2],
@@ -168,24 +230,35 @@ def results_table(runs: dict[float, dict[str, Any]]) -> pd.DataFrame:
                 "overshoot_at_fq_max_cycles": m.get("overshoot_at_fq_max_cycles"),
                 "cycles": m["cycles"],
             })
-    return pd.DataFrame(rows)
+    return _with_speed_column(pd.DataFrame(rows))
 
 
-def timing_table(runs: dict[float, dict[str, Any]]) -> pd.DataFrame:
+def _speed_cell(case: Case) -> int | None:
+    return None if case.speed_rpm is None else int(case.speed_rpm)
+
+
+def _with_speed_column(df: pd.DataFrame) -> pd.DataFrame:
+    """speed_rpm as integers, empty on the transient scenario (pandas' nullable Int64)."""
+    df["speed_rpm"] = pd.array(df["speed_rpm"].tolist(), dtype="Int64")
+    return df
+
+
+def timing_table(runs: dict[Case, dict[str, Any]]) -> pd.DataFrame:
     """Controller doStep time per cycle (median, p99) and the imitation speed-up over LPV-MPC."""
     rows = []
-    for s, by in runs.items():
+    for case, by in runs.items():
         for label, res in by.items():
             x = res.data["ctrl.dostep_ms"].to_numpy()
             core = res.data.get("ctrl.solve_time_ms")
             core = core.to_numpy() if core is not None else np.full(1, np.nan)
-            rows.append({"speed_rpm": _speed_key(s), "controller": label, "median_ms": float(np.median(x)),
+            rows.append({"scenario": case.name, "speed_rpm": _speed_cell(case), "controller": label,
+                         "median_ms": float(np.median(x)),
                          "p99_ms": float(np.percentile(x, 99)), "mean_ms": float(np.mean(x)),
                          "core_median_ms": float(np.median(core)), "core_p99_ms": float(np.percentile(core, 99)),
                          "core_mean_ms": float(np.mean(core))})
-    df = pd.DataFrame(rows)
-    for s in runs:
-        sel = df["speed_rpm"] == _speed_key(s)
+    df = _with_speed_column(pd.DataFrame(rows))
+    for case in runs:
+        sel = df["scenario"] == case.name
         lpv = df[sel & (df.controller == "LPV-MPC")]
         if len(lpv):  # every controller's speed-up over the LPV-MPC (ratios of means)
             df.loc[sel, "speedup_vs_lpv_mpc"] = float(lpv.mean_ms.iloc[0]) / df.loc[sel, "mean_ms"]
@@ -193,13 +266,27 @@ def timing_table(runs: dict[float, dict[str, Any]]) -> pd.DataFrame:
     return df
 
 
-def _md_table(df: pd.DataFrame, floatfmt: str = ".2f") -> str:
+def markdown_table(df: pd.DataFrame, floatfmt: str = ".2f") -> str:
+    """A DataFrame as a Markdown table: numbers in ``floatfmt``, a dash where there is no
+    value (NaN, None: e.g. a paper column where the paper has no number)."""
     cols = list(df.columns)
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for _, r in df.iterrows():
-        cells = [format(v, floatfmt) if isinstance(v, float) else str(v) for v in r.to_numpy()]
+        cells = ["-" if v is None or v is pd.NA or (isinstance(v, float) and math.isnan(v))
+                 else format(v, floatfmt) if isinstance(v, float) else str(v) for v in r.to_numpy()]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def nrmse_table(svm: dict[str, float], arx: dict[str, float], headers: tuple[str, str] = ("paper SVM-LPV", "paper ARX"),
+                ) -> list[str]:
+    """The model-accuracy table (test NRMSE %, free run, per output) beside the paper's."""
+    rows = [{"output": k, "SVM-LPV": svm.get(k, np.nan), headers[0]: PAPER_NRMSE["svm_lpv"][k],
+             "ARX": arx.get(k, np.nan), headers[1]: PAPER_NRMSE["arx"][k]} for k in ("nox_ppm", "torque_Nm", "p_man_kPa")]
+    df = pd.DataFrame(rows)
+    for c in headers:  # the paper's numbers as printed there
+        df[c] = df[c].map(str)
+    return markdown_table(df).splitlines()
 
 
 def accuracy_section(artifact_dir: Path | None = None) -> list[str]:
@@ -210,30 +297,24 @@ def accuracy_section(artifact_dir: Path | None = None) -> list[str]:
         svm = json.loads((art / "svm_lpv_1500rpm.json").read_text())["test_nrmse_free_run"]
         arx = json.loads((art / "arx_1500rpm.json").read_text()).get("test_nrmse_free_run", {})
         lines += ["## Model accuracy on unseen test data (free run, NRMSE = 100 RMSE / range, %)", "",
-                  "| output | SVM-LPV | paper SVM-LPV | ARX | paper ARX |", "|---|---|---|---|---|"]
-        for k in ("nox_ppm", "torque_Nm", "p_man_kPa"):
-            lines.append(f"| {k} | {svm[k]:.2f} | {PAPER_NRMSE['svm_lpv'][k]} | {arx.get(k, float('nan')):.2f} | "
-                         f"{PAPER_NRMSE['arx'][k]} |")
-        lines.append("")
+                  *nrmse_table(svm, arx), ""]
     except (OSError, KeyError, ValueError) as exc:
         lines += [f"(model accuracy not available: {exc})", ""]
     try:
         meta = json.loads((art / "imitation_lstm.json").read_text())
         acc = meta["accuracy"] if isinstance(meta["accuracy"], dict) else json.loads(meta["accuracy"])
         sel = "after_dagger" if meta.get("selected") == "dagger" and "after_dagger" in acc else "behaviour_cloning"
+        rows = [{"set": part, "ours": " / ".join(f"{acc[sel][part][k]:.1f}" for k in ("fuel_mg", "soi_deg_atdc",
+                                                                                      "vgt_pct_open")),
+                 "paper": " / ".join(str(v) for v in acc["paper"][part])} for part in ("train", "validation")]
         lines += [f"## Imitation accuracy (shipped network: {sel.replace('_', ' ')}; NRMSE %, FQ / SOI / VGT)", "",
-                  "| set | ours | paper |", "|---|---|---|"]
-        for part, pp in (("train", acc["paper"]["train"]), ("validation", acc["paper"]["validation"])):
-            ours = acc[sel][part]
-            lines.append(f"| {part} | {ours['fuel_mg']:.1f} / {ours['soi_deg_atdc']:.1f} / {ours['vgt_pct_open']:.1f}"
-                         f" | {pp[0]} / {pp[1]} / {pp[2]} |")
-        lines.append("")
+                  markdown_table(pd.DataFrame(rows)), ""]
     except (OSError, KeyError, ValueError, TypeError) as exc:
         lines += [f"(imitation accuracy not available: {exc})", ""]
     return lines
 
 
-def write_outputs(runs: dict[float, dict[str, Any]], out: Path, wall_s: float,
+def write_outputs(runs: dict[Case, dict[str, Any]], out: Path, wall_s: float,
                   artifact_dir: Path | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Figures, data, tables and the Markdown report."""
     out.mkdir(parents=True, exist_ok=True)
@@ -242,11 +323,10 @@ def write_outputs(runs: dict[float, dict[str, Any]], out: Path, wall_s: float,
     table.to_csv(out / "results_table.csv", index=False)
     timing.to_csv(out / "timing_table.csv", index=False)
     figs = []
-    for s, by in runs.items():
+    for case, by in runs.items():
         for label, res in by.items():
-            res.write(out / "runs" / _slug(label, s))
-        tag = s if isinstance(s, str) else f"{int(s)}rpm"
-        where = "on the transient speed-and-load scenario" if isinstance(s, str) else f"at {int(s)} rpm"
+            res.write(out / "runs" / slug(label, case.name))
+        tag, where = case.name, case.where
         main = {k: v.data for k, v in by.items() if k in ("BM", "LMPC", "LPV-MPC", "LPV-MPC (full range)")}
         figs.append(six_panel(main, out / f"bm_lmpc_lpvmpc_{tag}.png",
                               f"Linear MPC, LPV-MPC and benchmark {where}"))
@@ -256,8 +336,8 @@ def write_outputs(runs: dict[float, dict[str, Any]], out: Path, wall_s: float,
                 suffix = "_full_range" if "full" in expert else ""
                 figs.append(six_panel({k: by[k].data for k in (expert, net)},
                                       out / f"lpvmpc_vs_imitation{suffix}_{tag}.png", f"{expert} and its imitation {where}"))
-    const = table[table["speed_rpm"] != TRANSIENT]
-    trans = table[table["speed_rpm"] == TRANSIENT]
+    const = table[table["scenario"] != TRANSIENT.name]
+    trans = table[table["scenario"] == TRANSIENT.name]
     show = const[["speed_rpm", "controller", "NOx_pct", "paper_NOx_pct", "FQ_pct", "paper_FQ_pct",
                   "load_error_pct", "paper_load_error_pct", "time_ms", "paper_time_ms"]]
     detail = const[["speed_rpm", "controller", "abs_load_error_pct", "mean_nox_ppm", "nox_violations",
@@ -272,24 +352,24 @@ def write_outputs(runs: dict[float, dict[str, Any]], out: Path, wall_s: float,
         f"reference as above; {int(trans['cycles'].iloc[0])} cycles. Relative to BM as in the first table. "
         "overshoot_at_fq_max: cycles with FQ at its 80 mg bound and torque more than 1 N·m above the "
         "reference (longest run; cycles in runs longer than 3).", "",
-        _md_table(trans[trans_cols]), ""]
+        markdown_table(trans[trans_cols]), ""]
     report = [
         "# Closed-loop comparison (python -m cosim compare)", "",
         f"Unseen random step torque reference (seed {UNSEEN_SEED}), {next(iter(runs.values()))['BM'].scenario.n_cycles}"
         f" engine cycles per run; total wall time {wall_s:.1f} s.", "",
         "## Results table, relative to the benchmark (ours beside the paper's)", "",
-        _md_table(show), "",
+        markdown_table(show), "",
         "NOx and FQ: cumulative, relative to BM [%]; load error: e_ctrl - e_BM [percentage points], "
         "e = sum|T - T_ref| / sum|T_ref|; time: mean controller doStep wall time per cycle [ms] "
         "(ours: this machine, Python FMUs; the paper: MATLAB on an i7-6700K).", "",
-        "## Absolute figures", "", _md_table(detail), "",
+        "## Absolute figures", "", markdown_table(detail), "",
         *transient_md,
         *accuracy_section(artifact_dir),
         "## Controller time per cycle", "",
         "median/p99/mean: the controller FMU's doStep wall time, as the master measures it (includes "
         "pythonfmu's C-to-Python call, tens of microseconds); core_*: the controller core's own compute "
         "time (its solve_time_ms output). Speed-ups are ratios of means.", "",
-        _md_table(timing, ".4f"), "",
+        markdown_table(timing, ".4f"), "",
         "## Figures", "", *[f"![{f.stem}]({f.name})" for f in figs], "",
     ]
     (out / "report.md").write_text("\n".join(report))
@@ -300,7 +380,8 @@ def write_outputs(runs: dict[float, dict[str, Any]], out: Path, wall_s: float,
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m cosim compare", description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=Path("results/compare"))
+    ap.add_argument("--out", type=Path, default=Path("results/compare"),
+                    help="output folder (default results/compare, relative to the working directory)")
     ap.add_argument("--cycles", type=int, default=N_CYCLES, help=f"engine cycles per run (default {N_CYCLES})")
     ap.add_argument("--seed", type=int, default=UNSEEN_SEED, help="seed of the torque reference")
     ap.add_argument("--speeds", type=float, nargs="+", default=list(SPEEDS_RPM))
@@ -325,10 +406,10 @@ def main(argv: list[str] | None = None) -> int:
                           None if args.no_variants else VARIANTS, args.transient_cycles)
     table, timing = write_outputs(runs, args.out, time.perf_counter() - t0, args.artifacts)
     pd.set_option("display.width", 200)
-    print(table[["speed_rpm", "controller", "NOx_pct", "paper_NOx_pct", "FQ_pct", "paper_FQ_pct",
+    print(table[["scenario", "controller", "NOx_pct", "paper_NOx_pct", "FQ_pct", "paper_FQ_pct",
                  "load_error_pct", "paper_load_error_pct", "time_ms", "paper_time_ms",
-                 "nox_violations"]].to_string(index=False, float_format=lambda v: f"{v:8.2f}"))
+                 "nox_violations"]].to_string(index=False, float_format=lambda v: f"{v:8.2f}", na_rep="-"))
     print()
-    print(timing.to_string(index=False, float_format=lambda v: f"{v:8.4f}"))
+    print(timing.drop(columns="speed_rpm").to_string(index=False, float_format=lambda v: f"{v:8.4f}", na_rep="-"))
     print(f"\nreport: {args.out / 'report.md'}  ({time.perf_counter() - t0:.1f} s)")
     return 0

@@ -41,8 +41,12 @@ MAP_QUANTITIES: tuple[tuple[str, str], ...] = (
 )
 
 
-def _floats(s: str) -> list[float]:
+def comma_floats(s: str) -> list[float]:
+    """Comma-separated numbers ("1200,1500") as floats: the commands' argparse type."""
     return [float(x) for x in s.split(",") if x.strip()]
+
+
+_floats = comma_floats
 
 
 def compute_maps(

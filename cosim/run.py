@@ -16,12 +16,17 @@ import sys
 from pathlib import Path
 
 from .master import simulate
-from .metrics import format_summary, summary
+from .metrics import format_summary, relative_to_benchmark, summary
 from .plots import six_panel
-from .scenario import InputError, load_scenario
+from .scenario import InputError, Scenario, load_scenario
 
 #: where a command writes by default: results/<command>/ under the working directory
 RESULTS = Path("results")
+
+
+def _load(path: Path, n_cycles: int | None) -> Scenario:
+    sc = load_scenario(path)
+    return sc if n_cycles is None else dataclasses.replace(sc, n_cycles=n_cycles)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -30,14 +35,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=None,
                     help="output folder (default results/run/<scenario file name>, relative to the working directory)")
     ap.add_argument("--cycles", type=int, default=None, help="run this many engine cycles instead of n_cycles")
+    ap.add_argument("--relative-to", type=Path, default=None, metavar="BENCHMARK",
+                    help="also run this scenario file (e.g. cosim/scenarios/benchmarkecu_1500.toml) and print "
+                         "NOx, FQ and load error relative to it, the columns of the compare's results table")
     ap.add_argument("--format", choices=("csv", "parquet"), default="csv")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
-    sc = load_scenario(args.scenario)
-    if args.cycles is not None:
-        if args.cycles <= 0:
-            raise InputError(f"--cycles {args.cycles} is not allowed; allowed: a positive number of engine cycles")
-        sc = dataclasses.replace(sc, n_cycles=args.cycles)
+    if args.cycles is not None and args.cycles <= 0:
+        raise InputError(f"--cycles {args.cycles} is not allowed; allowed: a positive number of engine cycles")
+    sc = _load(args.scenario, args.cycles)
+    ref = None if args.relative_to is None else _load(args.relative_to, args.cycles)
     out = args.out or RESULTS / "run" / args.scenario.stem
     res = simulate(sc, progress=not args.no_progress)
     res.write(out, args.format)
@@ -46,6 +53,12 @@ def main(argv: list[str] | None = None) -> int:
     png = six_panel({sc.name: res.data}, out / "six_panel.png", f"{sc.name}: {sc.description or args.scenario.name}")
     print(f"scenario {sc.name} ({args.scenario}): {m['cycles']} cycles in {res.wall_s:.2f} s wall")
     print(format_summary(m))
+    if ref is not None:
+        bm = simulate(ref)
+        rel = relative_to_benchmark(m, summary(bm.data))
+        print(f"relative to {args.relative_to} ({ref.name}), as in python -m cosim compare:")
+        print("  " + "  ".join(f"{k} {rel[v]:.2f}" for k, v in (("NOx_pct", "nox_pct"), ("FQ_pct", "fq_pct"),
+                                                                 ("load_error_pct", "load_error_pct"))))
     print(f"wrote {out}/ (data.{args.format}, scenario.json, summary.json, {png.name})")
     if res.error:
         print(f"error: {res.error}", file=sys.stderr)

@@ -327,6 +327,46 @@ def load_scenario(path: str | Path) -> Scenario:
     return scenario_from_dict(d, str(path))
 
 
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v, ensure_ascii=False)
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, Mapping):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(f"no TOML form for {v!r}")
+
+
+def scenario_toml(sc: Scenario, comment: list[str] | tuple[str, ...] = ()) -> str:
+    """The scenario as a TOML file (the inverse of :func:`load_scenario`), each line of
+    ``comment`` as a ``#`` line at the top."""
+    lines = [f"# {c}".rstrip() for c in comment]
+    lines += [f"name = {_toml_value(sc.name)}"]
+    if sc.description:
+        lines += [f"description = {_toml_value(sc.description)}"]
+    lines += [f"n_cycles = {sc.n_cycles}", f"seed = {sc.seed}"]
+    if sc.t0_s:
+        lines += [f"t0_s = {sc.t0_s!r}"]
+    if sc.ordering != "gauss-seidel":
+        lines += [f"ordering = {_toml_value(sc.ordering)}"]
+    lines += ["fmus = ["]
+    for f in sc.fmus:
+        entry = {"name": f.name, "path": f.path} | ({"parameters": f.parameters} if f.parameters else {})
+        lines += [f"  {_toml_value(entry)},"]
+    lines += ["]"]
+    if sc.connections:
+        lines += ["connections = [", *[f"  {_toml_value(list(c))}," for c in sc.connections], "]"]
+    for s in sc.signals:
+        lines += ["", f"[signals.{s.name}]", f"kind = {_toml_value(s.kind)}"]
+        lines += [f"{k} = {_toml_value(v)}" for k, v in s.args.items() if v is not None]
+        lines += [f"to = {_toml_value(list(s.to))}"]
+    return "\n".join(lines) + "\n"
+
+
 def check_names(scenario: Scenario, variables: Mapping[str, Mapping[str, Any]]) -> None:
     """Check the scenario's variable and parameter names against the FMUs' model
     descriptions: ``variables`` maps each instance to ``{name: fmpy ScalarVariable}``.

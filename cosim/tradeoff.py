@@ -10,10 +10,10 @@ through the executor (local processes by default, ``--executor dask``):
   default) with the fuel weight ``w_fuel`` (0.00054 1/mg^2) and the tracking
   weight ``w_torque`` (0.009 1/(N*m)^2) held at the FMUs' defaults, i.e. the
   ratio w_nox / w_fuel runs from 0 (fuel only) to the shipped value. Above
-  factor 1 the NOx term starts to win over tracking (measured with
-  ``--weights 3 --imitation none``: load error 4.7 % / 7.0 % for the LPV-MPC,
-  4.5 % / 5.7 % for the LMPC at 1500 / 1200 rpm), so the sweep stops where the paper's "within 5 %" still holds; every
-  row reports its load error and whether it is within 5 %.
+  factor 1 the NOx term starts to win over tracking and the load error grows
+  toward the paper's "within 5 %" (measure it with ``--weights 3 --imitation none``),
+  so the sweep stops at the shipped weights; every row reports its load error
+  and whether it is within 5 %.
 - **Benchmark ECU, calibrated on the plant**: the procedure of
   ``python -m cosim calibrate-benchmark`` (``cosim.benchmark_calibration.calibrate``,
   best fuel per node within the NOx target) at NOx targets of 0.6x to 1.4x the
@@ -38,7 +38,7 @@ through the executor (local processes by default, ``--executor dask``):
   the shipped network; ``--imitation quick`` for a fast small run), plus the
   network of the artifact folder (default weights) when it has one.
 
-Outputs (``--out``, default ``results/tradeoff``): ``tradeoff_points.csv`` (one
+Outputs (``--out``, default ``results/tradeoff`` under the working directory): ``tradeoff_points.csv`` (one
 row per run), ``tradeoff_curves.csv`` (each family's fuel at equal NOx),
 ``report.md``, ``tradeoff_<speed>rpm.png`` (NOx % vs fuel %, each family a
 curve, load error as marker colour, both benchmark points, the paper's
@@ -68,7 +68,7 @@ from fmu_common.mpc_parameters import MPC_PARAMETERS
 from .benchmark_calibration import CalibrationSettings, ProductionNox, calibrate
 from .build import DEFAULT_DEST, REPO, SPECS, build_fmu, ensure_built
 from .executor import make_executor, run_scenarios
-from .experiments import N_CYCLES, SPEEDS_RPM, UNSEEN_SEED, _md_table
+from .experiments import N_CYCLES, SPEEDS_RPM, UNSEEN_SEED, Case, compare_scenario, markdown_table
 from .metrics import NOX_LIMIT_PPM, summary
 from .paper import PAPER_TABLE
 from .plant_calibration import (
@@ -77,8 +77,8 @@ from .plant_calibration import (
     production_soi_deg_atdc,
     production_vgt_pct_open,
 )
+from .plant_maps import comma_floats
 from .provenance import git_commit, provenance_command
-from .scenario import closed_loop
 
 _DEFAULTS = {name: default for name, default, _ in MPC_PARAMETERS}
 W_NOX_DEFAULT: float = float(_DEFAULTS["w_nox"])
@@ -290,19 +290,14 @@ def run_tradeoff(cfg: TradeoffConfig, out: Path, artifacts: Path | None = None, 
             which = "the artifact folder's network" if artifacts else "the shipped network"
             points.append(Point(IMITATION, f"{IMITATION}, w_nox x1 ({which})", fmus["ImitationMPC"],
                                 w_nox_factor=1.0))
-    jobs = [(s, p, closed_loop(p.fmu, s, cfg.n_cycles, cfg.seed, controller_parameters=p.parameters,
-                               name=_slug(p.label, s), plant=fmus["EnginePlant"]))
+    jobs = [(s, p, compare_scenario(p.label, p.fmu, Case.constant(s), cfg.n_cycles, cfg.seed, fmus["EnginePlant"],
+                                    p.parameters))
             for s in cfg.speeds_rpm for p in points]
     t0 = time.perf_counter()
     with make_executor(executor, address, max_workers=min(len(jobs), os.cpu_count() or 1)) as ex:
         results = run_scenarios([j[2] for j in jobs], ex, progress)
     print(f"ran {len(jobs)} closed loops in {time.perf_counter() - t0:.1f} s ({executor})", flush=True)
     return points_table([(s, p, r) for (s, p, _), r in zip(jobs, results, strict=True)])
-
-
-def _slug(label: str, speed: float) -> str:
-    keep = "".join(c if c.isalnum() else "_" for c in label).strip("_")
-    return f"tradeoff_{keep}_{int(speed)}rpm"
 
 
 def points_table(runs: list[tuple[float, Point, Any]]) -> pd.DataFrame:
@@ -509,10 +504,10 @@ def write_outputs(points: pd.DataFrame, out: Path, cfg: TradeoffConfig, wall_s: 
     ]
     lines += ["### In numbers", "", *summary_lines(points, curves), ""]
     for s in cfg.speeds_rpm:
-        lines += [f"### {int(s)} rpm", "", _md_table(points[points.speed_rpm == int(s)][show]), ""]
+        lines += [f"### {int(s)} rpm", "", markdown_table(points[points.speed_rpm == int(s)][show]), ""]
     lines += ["### Fuel at equal NOx (each family's efficient points, linear between them)", "",
-              _md_table(curves), "", *[f"![{f.stem}]({f.name})" for f in figs], ""]
-    (out / "report.md").write_text("\n".join(lines).replace(" nan |", " - |"))
+              markdown_table(curves), "", *[f"![{f.stem}]({f.name})" for f in figs], ""]
+    (out / "report.md").write_text("\n".join(lines))
     (out / "tradeoff.json").write_text(json.dumps({
         "command": command, "git_commit": git_commit(), "wall_s": wall_s,
         "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()},
@@ -520,21 +515,18 @@ def write_outputs(points: pd.DataFrame, out: Path, cfg: TradeoffConfig, wall_s: 
     return curves
 
 
-def _floats(text: str) -> tuple[float, ...]:
-    return tuple(float(v) for v in text.split(",") if v.strip())
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m cosim tradeoff", description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=Path("results/tradeoff"))
+    ap.add_argument("--out", type=Path, default=Path("results/tradeoff"),
+                    help="output folder (default results/tradeoff, relative to the working directory)")
     ap.add_argument("--quick", action="store_true",
                     help="small fast run (tests): 3 weightings, 3 BM targets, 300 cycles, quick calibration "
                          "and imitation at one weighting")
-    ap.add_argument("--weights", type=_floats, default=None,
+    ap.add_argument("--weights", type=comma_floats, default=None,
                     help=f"w_nox factors, comma-separated (default {','.join(map(str, WEIGHT_FACTORS))})")
-    ap.add_argument("--nox-scales", type=_floats, default=None,
+    ap.add_argument("--nox-scales", type=comma_floats, default=None,
                     help=f"BM NOx-target factors (default {','.join(map(str, NOX_SCALES))}; must include 1)")
-    ap.add_argument("--imitation-weights", type=_floats, default=None,
+    ap.add_argument("--imitation-weights", type=comma_floats, default=None,
                     help=f"w_nox factors of the imitation networks (default {','.join(map(str, IMITATION_FACTORS))})")
     ap.add_argument("--imitation", choices=("full", "quick", "none"), default=None,
                     help="imitation training recipe (default full: the pipeline's recipe without DAgger)")
@@ -551,7 +543,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     cfg = QUICK if args.quick else TradeoffConfig()
-    over = {"weight_factors": args.weights, "nox_scales": args.nox_scales, "imitation_factors": args.imitation_weights,
+    tup = {k: None if v is None else tuple(v) for k, v in (("w", args.weights), ("n", args.nox_scales),
+                                                            ("i", args.imitation_weights))}
+    over = {"weight_factors": tup["w"], "nox_scales": tup["n"], "imitation_factors": tup["i"],
             "imitation": args.imitation, "n_cycles": args.cycles,
             "speeds_rpm": tuple(args.speeds) if args.speeds else None}
     try:

@@ -44,9 +44,10 @@ CASES = {
     "unknown input": (('"plant.nox_ppm", "ctrl.nox_ppm"', '"plant.nox_ppm", "ctrl.nox"'),
                       ["connections[2]", "ctrl has no input 'nox'", "its inputs"]),
     "unknown FMU": (('path = "BM"', 'path = "LpvMPCX"'), ["fmus[0].path", "LpvMPCX", "did you mean 'LpvMPC'"]),
-    "unknown parameter": (("parameters = {", "parameters = { bogus_param = 1.0,"),
+    "unknown parameter": (('name = "plant",', 'name = "plant", parameters = { noise_on = false, bogus_param = 1.0 },'),
                           ["fmus[1].parameters.bogus_param", "1.0", "its parameters: noise_on"]),
-    "parameter type": (("noise_on = false", 'noise_on = "yes"'), ["fmus[1].parameters.noise_on", "'yes'", "Boolean"]),
+    "parameter type": (('name = "plant",', 'name = "plant", parameters = { noise_on = "yes" },'),
+                       ["fmus[1].parameters.noise_on", "'yes'", "Boolean"]),
     "unknown signal kind": (('kind = "random_steps"', 'kind = "wobble"'),
                             ["signals.torque_ref_Nm.kind", "'wobble'", "constant, random_steps"]),
     "missing signal argument": (("hold_max = 160\n", ""), ["signals.torque_ref_Nm.hold_max is missing"]),
@@ -100,25 +101,42 @@ def test_debug_shows_the_traceback_and_no_debug_does_not(project_fmus, tmp_path)
     assert debug.returncode == 2 and "Traceback" in debug.stderr
 
 
-def test_saturation_is_one_warning_with_count_and_range(project_fmus, tmp_path, caplog):
+class _Lines(logging.Handler):
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.lines: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.lines.append(record.getMessage())
+
+
+@pytest.fixture
+def master_warnings():
+    """The master's warnings, read on its own logger (the reliability commands quieten it)."""
+    handler, logger = _Lines(), logging.getLogger("cosim.master")
+    level, logger.level = logger.level, logging.WARNING
+    logger.addHandler(handler)
+    yield handler.lines
+    logger.removeHandler(handler)
+    logger.setLevel(level)
+
+
+def test_saturation_is_one_warning_with_count_and_range(project_fmus, tmp_path, master_warnings):
     path = scenario_file(tmp_path, project_fmus, ("value = 1500.0", "value = 9000.0"), n_cycles=30)
-    with caplog.at_level(logging.WARNING, logger="cosim.master"):
-        assert main(["run", str(path), "--no-progress", "--out", str(tmp_path / "out")]) == 0
-    lines = [r.getMessage() for r in caplog.records if "speed_rpm" in r.getMessage()]
+    assert main(["run", str(path), "--no-progress", "--out", str(tmp_path / "out")]) == 0
+    lines = [m for m in master_warnings if "speed_rpm" in m]
     assert lines == ["plant: speed_rpm outside [500, 3000] in 30 of 30 cycles (values 9000), saturated to the range"]
 
 
-def test_implausible_torque_reference_warns_once(project_fmus, tmp_path, caplog):
-    path = scenario_file(tmp_path, project_fmus, ("hi = 350.0", "hi = 5000.0"), n_cycles=30)
-    with caplog.at_level(logging.WARNING, logger="cosim.master"):
-        assert main(["run", str(path), "--no-progress", "--out", str(tmp_path / "out")]) == 0
-    lines = [r.getMessage() for r in caplog.records if "more torque than the plant" in r.getMessage()]
+def test_implausible_torque_reference_warns_once(project_fmus, tmp_path, master_warnings):
+    path = scenario_file(tmp_path, project_fmus, ("lo = 60.0\nhi = 350.0", "lo = 4000.0\nhi = 5000.0"), n_cycles=30)
+    assert main(["run", str(path), "--no-progress", "--out", str(tmp_path / "out")]) == 0
+    lines = [m for m in master_warnings if "more torque than the plant" in m]
     assert len(lines) == 1 and str(path) in lines[0] and "at 1500 rpm" in lines[0], lines
-    caplog.clear()
+    master_warnings.clear()
     ok = scenario_file(tmp_path, project_fmus, n_cycles=30)  # 60-350 N·m at 1500 rpm: plausible
-    with caplog.at_level(logging.WARNING, logger="cosim.master"):
-        assert main(["run", str(ok), "--no-progress", "--out", str(tmp_path / "out2")]) == 0
-    assert not [r for r in caplog.records if "more torque" in r.getMessage()]
+    assert main(["run", str(ok), "--no-progress", "--out", str(tmp_path / "out2")]) == 0
+    assert not [m for m in master_warnings if "more torque" in m]
 
 
 # ---------------------------------------------------------------- optional extras

@@ -3,7 +3,7 @@ before, the master recorded only Real outputs, so ``fallbacks`` was 0 by constru
 
 from __future__ import annotations
 
-from cosim.experiments import results_table
+from cosim.experiments import Case, results_table
 from cosim.master import simulate
 from cosim.scenario import closed_loop
 
@@ -23,6 +23,6 @@ def test_solver_status_is_recorded_and_an_injected_failure_is_counted(project_fm
     assert "ctrl.solver_status" in ok.data and ok.data["ctrl.solver_status"].dtype.kind == "i"
     n_capped = int((capped.data["ctrl.solver_status"] > 0).sum())
     assert n_capped > 0
-    table = results_table({1500.0: {"BM": bm, "LPV-MPC": ok, "LPV-MPC capped": capped}}).set_index("controller")
+    table = results_table({Case.constant(1500.0): {"BM": bm, "LPV-MPC": ok, "LPV-MPC capped": capped}}).set_index("controller")
     assert table.loc["LPV-MPC capped", "fallbacks"] == n_capped
     assert table.loc["LPV-MPC", "fallbacks"] == int((ok.data["ctrl.solver_status"] > 0).sum())

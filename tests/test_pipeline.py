@@ -17,10 +17,12 @@ def test_main_job_runs_every_controller_at_both_speeds(tmp_path):
     table = pd.read_csv(out / "results_table.csv")
     labels = set(experiments.CONTROLLERS) | set(experiments.VARIANTS)
     assert set(table.controller) == labels
-    assert set(table.speed_rpm) == {"1500", "1200", experiments.TRANSIENT}
-    trans = table[table.speed_rpm == experiments.TRANSIENT]
+    assert set(table.scenario) == {"1500rpm", "1200rpm", experiments.TRANSIENT.name}
+    trans = table[table.scenario == experiments.TRANSIENT.name]
     assert set(trans.controller) == set(experiments.TRANSIENT_RUNS) and (trans.cycles == 250).all()
-    assert (table[table.speed_rpm != experiments.TRANSIENT].cycles == 200).all()
+    assert trans.speed_rpm.isna().all() and set(table.speed_rpm.dropna()) == {1500, 1200}
+    assert (table[table.scenario != experiments.TRANSIENT.name].cycles == 200).all()
+    assert " nan " not in (out / "report.md").read_text()  # a dash where the paper has no number
     assert table.overshoot_at_fq_max_longest.map(math.isfinite).all()
     for col in ("NOx_pct", "FQ_pct", "load_error_pct", "time_ms"):
         assert table[col].map(math.isfinite).all(), col
