@@ -209,7 +209,7 @@ def export_c(weights: Path = DEFAULT_WEIGHTS, out: Path = REPO / "build" / "imit
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m cosim export-c", description=__doc__.splitlines()[0])
     ap.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="safetensors file (default: shipped)")
-    ap.add_argument("--out", type=Path, default=Path("build/imitation_c"), help="output folder")
+    ap.add_argument("--out", type=Path, default=Path("results/export-c"), help="output folder (default results/export-c, relative to the working directory)")
     a = ap.parse_args(argv)
     try:
         h, c = export_c(a.weights, a.out)

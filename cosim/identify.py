@@ -270,7 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "scheduling vector; models svm_lpv_full_range / arx_full_range (speed-scheduled ARX)")
     ap.add_argument("--eval-speeds", type=float, nargs="+", default=[1200.0, 1500.0, 2000.0, 2400.0],
                     help="--full-range: constant speeds of the unseen evaluation runs")
-    ap.add_argument("--out", default=str(ROOT / "results" / "identify"))
+    ap.add_argument("--out", default="results/identify", help="output folder (default results/identify, relative to the working directory)")
     ap.add_argument("--artifacts", default=None, help="model folder (default controllers_fmu/artifacts)")
     ap.add_argument("--data", default=None, help="reuse a data.csv written by an earlier run (skip excitation)")
     ap.add_argument("--quick", action="store_true", help="small fast run (tests): 600/200/200 cycles, 8 trials")

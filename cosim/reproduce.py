@@ -48,7 +48,7 @@ from pathlib import Path
 from .build import REPO
 from .provenance import provenance_command
 
-DEFAULT_OUT = REPO / "results" / "reproduce"
+DEFAULT_OUT = Path("results") / "reproduce"  #: relative to the working directory, as every command's output
 PRODUCTION_CSV = "cosim/data/engine_nox_production.csv"  #: the benchmark calibration's data (in its stage key)
 
 
@@ -160,8 +160,8 @@ def _tradeoff(d: Path, art: Path, quick: bool) -> None:
 
 def _identify_section(stage_dir: Path) -> str:
     """Identification results (metrics.json and figures of ``cosim identify``) as Markdown."""
+    from .experiments import nrmse_table
     from .identify import speed_nrmse_table
-    from .paper import PAPER_NRMSE as paper
 
     m = json.loads((stage_dir / "metrics.json").read_text())
     if any(k.startswith("test_") for k in m["models"]["svm_lpv"]):
@@ -171,12 +171,8 @@ def _identify_section(stage_dir: Path) -> str:
                           *[f"![{p.stem}]({p.name})" for p in sorted(stage_dir.glob("*.png"))], ""])
     lines = ["## Identification (python -m cosim identify)", "",
              f"NRMSE: {m.get('nrmse_definition', '100 RMSE / range')}; unseen test data, free run.", "",
-             "| output | SVM-LPV | paper | ARX | paper |", "|---|---|---|---|---|"]
-    for k in ("nox_ppm", "torque_Nm", "p_man_kPa"):
-        svm = m["models"]["svm_lpv"]["test"]["free_run"][k]
-        arx = m["models"]["arx"]["test"]["free_run"][k]
-        lines.append(f"| {k} | {svm:.2f} | {paper['svm_lpv'][k]} | {arx:.2f} | {paper['arx'][k]} |")
-    lines += ["", *[f"![{p.stem}]({p.name})" for p in sorted(stage_dir.glob("*.png"))], ""]
+             *nrmse_table(m["models"]["svm_lpv"]["test"]["free_run"], m["models"]["arx"]["test"]["free_run"]),
+             "", *[f"![{p.stem}]({p.name})" for p in sorted(stage_dir.glob("*.png"))], ""]
     return "\n".join(lines)
 
 
@@ -236,7 +232,8 @@ STAGES: tuple[Stage, ...] = (
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m cosim reproduce", description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT,
+                    help=f"output folder (default {DEFAULT_OUT}, relative to the working directory)")
     ap.add_argument("--force", action="store_true", help="redo every stage")
     ap.add_argument("--quick", action="store_true", help="small, fast settings (tests)")
     ap.add_argument("--only", nargs="+", default=None, help="run only these stages (their inputs must exist)")

@@ -21,7 +21,6 @@ from ..provenance import git_commit, repo_relative
 from .config import (
     DEFAULT_SVM_LPV,
     PAPER_ACCURACY,
-    REPO,
     DataConfig,
     EvalConfig,
     TrainConfig,
@@ -58,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-eval", action="store_true", help="skip the closed-loop gap check")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default 1, see TrainConfig)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, default=None, help="folder for data and report (default build/imitation)")
+    p.add_argument("--out", type=Path, default=None, help="folder for data and report (default results/train-imitation/full or /quick, relative to the working directory)")
     p.add_argument("--artifacts", type=Path, default=None,
                    help="model folder: the expert's svm_lpv_1500rpm.npz is read from it and "
                         "imitation_lstm.safetensors written to it (default controllers_fmu/artifacts)")
@@ -115,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
 
     t_start = time.perf_counter()
     quick = args.quick
-    out = args.out or (REPO / "build" / "imitation" / ("quick" if quick else "full"))
+    out = args.out or (Path("results") / "train-imitation" / ("quick" if quick else "full"))
     out.mkdir(parents=True, exist_ok=True)
     if args.artifacts is not None:
         if args.svm_lpv == DEFAULT_SVM_LPV:
