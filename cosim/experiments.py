@@ -28,7 +28,7 @@ from .build import NATIVE, SPECS, c_compiler, ensure_built, missing_inputs
 from .executor import make_executor, run_scenarios
 from .metrics import relative_to_benchmark, summary
 from .paper import PAPER_NRMSE, PAPER_TABLE
-from .plots import six_panel
+from .plots import names_of, six_panel
 from .scenario import TRANSIENT_SPEED, Scenario, bad_value, closed_loop, closest
 
 #: controller label -> FMU name
@@ -328,8 +328,7 @@ def write_outputs(runs: dict[Case, dict[str, Any]], out: Path, wall_s: float,
             res.write(out / "runs" / slug(label, case.name))
         tag, where = case.name, case.where
         main = {k: v.data for k, v in by.items() if k in ("BM", "LMPC", "LPV-MPC", "LPV-MPC (full range)")}
-        figs.append(six_panel(main, out / f"bm_lmpc_lpvmpc_{tag}.png",
-                              f"Linear MPC, LPV-MPC and benchmark {where}"))
+        figs.append(six_panel(main, out / f"bm_lmpc_lpvmpc_{tag}.png", f"{names_of(list(main))} {where}"))
         for expert in ("LPV-MPC", "LPV-MPC (full range)"):
             net = "Imitative " + expert
             if expert in by and net in by:

@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     res.write(out, args.format)
     m = summary(res.data)
     (out / "summary.json").write_text(json.dumps(m, indent=2))
-    png = six_panel({sc.name: res.data}, out / "six_panel.png", f"{sc.name}: {sc.description or args.scenario.name}")
+    png = six_panel({sc.name: res.data}, out / "six_panel.png", f"{args.scenario.name}: {sc.name}")
     print(f"scenario {sc.name} ({args.scenario}): {m['cycles']} cycles in {res.wall_s:.2f} s wall")
     print(format_summary(m))
     if ref is not None:
