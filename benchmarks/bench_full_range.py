@@ -85,7 +85,7 @@ def weight_study(speeds: tuple[float, ...] = (1000.0, 1200.0)) -> None:
     from cosim.experiments import N_CYCLES, UNSEEN_SEED
     from cosim.master import simulate
     from cosim.metrics import summary
-    from cosim.scenario import closed_loop
+    from cosim.scenario import closed_loop_scenario
 
     fmus = {k: str(v) for k, v in ensure_built(["EnginePlant", "LpvMPC", "BenchmarkECU"]).items()}
     w_t = MpcConfig().w_torque
@@ -93,7 +93,7 @@ def weight_study(speeds: tuple[float, ...] = (1000.0, 1200.0)) -> None:
                ("4x w_torque", {"w_torque": 4 * w_t}))
     print("full-range LPV-MPC vs BM at low speed (load error pp, NOx %, fuel %, mean T - T_ref, cycles > 500 ppm):")
     def run(fmu: str, n: float, params: dict) -> object:
-        res = simulate(closed_loop(fmus[fmu], n, N_CYCLES, UNSEEN_SEED, plant=fmus["EnginePlant"],
+        res = simulate(closed_loop_scenario(fmus[fmu], n, N_CYCLES, UNSEEN_SEED, plant=fmus["EnginePlant"],
                                    controller_parameters=params))
         if not res.ok:
             raise RuntimeError(res.error)

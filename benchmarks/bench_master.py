@@ -47,7 +47,7 @@ from _targets import Target, add_check_options, verdict  # noqa: E402
 
 from cosim.build import DEFAULT_DEST, ensure_built  # noqa: E402
 from cosim.master import FmuInstance, simulate  # noqa: E402
-from cosim.scenario import closed_loop  # noqa: E402
+from cosim.scenario import closed_loop_scenario  # noqa: E402
 
 SPEED_RPM = 1500.0
 TARGET_OVERHEAD_US = 50.0  #: master overhead per cycle (issue 3)
@@ -60,7 +60,7 @@ def run(n: int, seed: int = 1, paths: dict[str, Path] | None = None) -> tuple[fl
     closed-loop run of n cycles (the FMUs in ``paths``, default the project's build)."""
     fmu = {k: str(v) for k, v in (paths or {}).items()}
     c0 = time.process_time()
-    res = simulate(closed_loop(fmu.get("BenchmarkECU", "BenchmarkECU"), SPEED_RPM, n, seed=seed,
+    res = simulate(closed_loop_scenario(fmu.get("BenchmarkECU", "BenchmarkECU"), SPEED_RPM, n, seed=seed,
                                plant=fmu.get("EnginePlant", "EnginePlant"), name=f"BenchmarkECU_{int(SPEED_RPM)}rpm_seed{seed}"))
     cpu = time.process_time() - c0
     if not res.ok:

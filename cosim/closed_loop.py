@@ -13,14 +13,14 @@ import pandas as pd
 
 from controllers_fmu.base import Measurement
 from controllers_fmu.imitation import OUTPUT_FEATURES
-from fmu_common.signals import SIGNALS
+from fmu_common.signals import SIGNALS, cycle_time_s
 
 from .metrics import summary
 
 NOMINAL_U = tuple(SIGNALS[k].start for k in OUTPUT_FEATURES)
 
 
-def closed_loop(
+def run_in_process(
     plant: Any,
     controller: Any,
     torque_ref_Nm: np.ndarray,
@@ -97,7 +97,7 @@ def run_metrics(run: dict[str, np.ndarray], torque_ref_Nm: np.ndarray, speed_rpm
     i.e. as the master records plant outputs against the command."""
     df = pd.DataFrame(
         {
-            "step_s": np.full(len(torque_ref_Nm), 120.0 / speed_rpm),
+            "step_s": np.full(len(torque_ref_Nm), cycle_time_s(speed_rpm)),
             "plant.torque_Nm": run["outputs"][:, 0],
             "plant.p_man_kPa": run["outputs"][:, 1],
             "plant.nox_ppm": run["outputs"][:, 2],

@@ -83,8 +83,9 @@ def map_tasks(executor: Executor, fn: Callable[[T], R], items: Iterable[T], prog
     return out
 
 
-def simulate_checked(scenario: Any) -> Any:
-    """Top-level (picklable) task: run one scenario through the master."""
+def simulate_one(scenario: Any) -> Any:
+    """Top-level (picklable) task: run one scenario through the master; its Result (an FMU
+    failure is in ``result.error``, not raised)."""
     from .master import simulate
 
     return simulate(scenario)
@@ -95,7 +96,7 @@ def run_scenarios(scenarios: Iterable[Any], executor: Executor | None = None, pr
     (in this process when there is a single scenario: no worker start-up)."""
     scenarios = list(scenarios)
     if executor is not None:
-        return map_tasks(executor, simulate_checked, scenarios, progress, "scenarios")
+        return map_tasks(executor, simulate_one, scenarios, progress, "scenarios")
     with make_executor("inprocess" if len(scenarios) <= 1 else "processes",
                        max_workers=min(len(scenarios), os.cpu_count() or 1) or 1) as ex:
-        return map_tasks(ex, simulate_checked, scenarios, progress, "scenarios")
+        return map_tasks(ex, simulate_one, scenarios, progress, "scenarios")

@@ -29,7 +29,7 @@ from .executor import make_executor, run_scenarios
 from .metrics import relative_to_benchmark, summary
 from .paper import PAPER_NRMSE, PAPER_TABLE
 from .plots import names_of, six_panel
-from .scenario import TRANSIENT_SPEED, Scenario, bad_value, closed_loop, closest
+from .scenario import TRANSIENT_SPEED, Scenario, bad_value, closed_loop_scenario, closest
 
 #: controller label -> FMU name
 CONTROLLERS: dict[str, str] = {
@@ -86,7 +86,7 @@ class Case:
 
     @property
     def speed(self) -> float | dict[str, Any]:
-        """What :func:`cosim.scenario.closed_loop` takes: a speed, or a speed signal's arguments."""
+        """What :func:`cosim.scenario.closed_loop_scenario` takes: a speed, or a speed signal's arguments."""
         return TRANSIENT_SPEED if self.speed_rpm is None else self.speed_rpm
 
     @property
@@ -108,7 +108,7 @@ def compare_scenario(label: str, fmu: str, case: Case, n_cycles: int, seed: int 
                      plant_parameters: dict[str, Any] | None = None) -> Scenario:
     """The comparison's closed loop of one controller on one scenario: the one definition the
     compare, the trade-off and the shipped scenario files are built from."""
-    return closed_loop(fmu, case.speed, n_cycles, seed, plant_parameters=plant_parameters,
+    return closed_loop_scenario(fmu, case.speed, n_cycles, seed, plant_parameters=plant_parameters,
                        controller_parameters=controller_parameters, name=slug(label, case.name), plant=plant)
 
 

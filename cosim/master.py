@@ -318,8 +318,13 @@ _STATUS = {2: "fmi2Discard", 3: "fmi2Error", 4: "fmi2Fatal", 5: "fmi2Pending"}
 
 def _raw_calls(fmu: Any) -> tuple[Any, Any, Any]:
     """The FMU's fmi2SetReal, fmi2DoStep, fmi2GetReal as plain ctypes functions returning the
-    status (fmpy's checked wrappers cost a Python call each; fmpy 0.3.32 keeps the raw ones in
-    ``_functions``), falling back to the checked wrappers (which raise) when absent."""
+    status, falling back to fmpy's checked wrappers (which raise) when absent.
+
+    Why fmpy's private ``_functions``: fmpy's public calls (``FMU2Slave.doStep`` and the
+    ``fmi2DoStep`` attributes) are checked wrappers that cost a Python call and a status
+    check each, which is most of the master's per-cycle time; fmpy (0.3.32, pinned) has no
+    public way to the raw ctypes functions, and ``_functions`` holds them. A change there
+    falls back to the public wrappers, so it costs speed, never correctness."""
     raw = getattr(fmu, "_functions", {})
     names = ("fmi2SetReal", "fmi2DoStep", "fmi2GetReal")
     if all(n in raw for n in names):

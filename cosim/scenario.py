@@ -196,13 +196,14 @@ class Scenario:
             x = self.generate(s)
         except (ValueError, OSError, KeyError) as exc:
             raise InputError(f"{w}: {key} (kind {s.kind!r}) cannot be generated: {exc}") from exc
-        bad = ~np.isfinite(x) | (x <= 0) if s.name == "speed_rpm" else ~np.isfinite(x)
+        # the speed sets the time grid, so it must be usable in every cycle; any other signal may
+        # carry what it likes (a NaN from a file is the FMU's to refuse, as a fault test does)
+        bad = ~np.isfinite(x) | (x <= 0) if s.name == "speed_rpm" else np.zeros(len(x), bool)
         if bad.any():
             k = int(np.argmax(bad))
             shown = f"{key}.value" if s.kind == "constant" else key
             value = s.args["value"] if s.kind == "constant" else float(x[k])
-            allowed = "allowed: a speed > 0 rpm in every cycle" if s.name == "speed_rpm" else "allowed: finite values"
-            raise bad_value(w, shown, value, f"{allowed} (cycle {k} gives {x[k]:g})")
+            raise bad_value(w, shown, value, f"allowed: a speed > 0 rpm in every cycle (cycle {k} gives {x[k]:g})")
 
     # ---------------------------------------------------------------- signals
     def signal_seed(self, spec: SignalSpec) -> int:
@@ -420,7 +421,7 @@ TRANSIENT_SPEED: dict[str, Any] = {"kind": "random_ramps", "lo": 1000.0, "hi": 2
                                    "hold_max": 400, "ramp_min": 50, "ramp_max": 250}
 
 
-def closed_loop(
+def closed_loop_scenario(
     controller: str,
     speed_rpm: float | dict[str, Any],
     n_cycles: int,

@@ -19,8 +19,10 @@ plumbing once, for every FMU:
 - FMU state get/set carries the core's own state (``core_state`` /
   ``set_core_state``), as copies.
 
-This module is copied into every FMU under that FMU's own package name, so it
-must import nothing from the project by absolute name.
+This module is copied into every FMU under that FMU's own package name; the
+builder (``cosim.build.vendor_imports``) renames its absolute ``from fmu_common...``
+imports to that package, and refuses a bare ``import fmu_common...``. It imports
+only ``.signals`` (relative) and the core module an FMU names at run time.
 """
 
 from __future__ import annotations

@@ -274,10 +274,10 @@ def _fmus(project_fmus):
 
 def test_closed_loop_through_the_master_tracks_torque(project_fmus):
     from cosim.master import simulate
-    from cosim.scenario import FmuRef, closed_loop
+    from cosim.scenario import FmuRef, closed_loop_scenario
 
     fmus = _fmus(project_fmus)
-    sc = closed_loop("BenchmarkECU", 1500.0, 300, seed=1)
+    sc = closed_loop_scenario("BenchmarkECU", 1500.0, 300, seed=1)
     sc = dataclasses.replace(sc, fmus=(FmuRef("ctrl", str(fmus["BenchmarkECU"])),
                                        FmuRef("plant", str(fmus["EnginePlant"]))))
     res = simulate(sc)

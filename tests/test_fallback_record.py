@@ -5,11 +5,11 @@ from __future__ import annotations
 
 from cosim.experiments import Case, results_table
 from cosim.master import simulate
-from cosim.scenario import closed_loop
+from cosim.scenario import closed_loop_scenario
 
 
 def _run(project_fmus, controller, **params):
-    sc = closed_loop(str(project_fmus[controller]), 1500.0, 120, seed=3, plant=str(project_fmus["EnginePlant"]),
+    sc = closed_loop_scenario(str(project_fmus[controller]), 1500.0, 120, seed=3, plant=str(project_fmus["EnginePlant"]),
                      plant_parameters={"noise_on": False}, controller_parameters=params)
     res = simulate(sc)
     assert res.ok, res.error

@@ -21,7 +21,7 @@ from controllers_fmu.lpv import (
 from controllers_fmu.mpc import LpvMpc, MpcConfig
 from cosim import signals_gen
 from cosim.metrics import runs_of, summary
-from cosim.scenario import TRANSIENT_SPEED, closed_loop, load_scenario
+from cosim.scenario import TRANSIENT_SPEED, closed_loop_scenario, load_scenario
 
 ART = Path(__file__).resolve().parents[1] / "controllers_fmu" / "artifacts"
 SCENARIOS = Path(__file__).resolve().parents[1] / "cosim" / "scenarios"
@@ -159,7 +159,7 @@ def test_transient_scenario_files_load_and_match_the_compare_trace():
         assert sc.n_cycles >= 3000
         speed = sc.generate(next(s for s in sc.signals if s.name == "speed_rpm"))
         assert speed.min() >= 1000.0 and speed.max() <= 2400.0 and np.ptp(speed) > 800.0
-        ref = closed_loop("LpvMPC", TRANSIENT_SPEED, sc.n_cycles, sc.seed)
+        ref = closed_loop_scenario("LpvMPC", TRANSIENT_SPEED, sc.n_cycles, sc.seed)
         np.testing.assert_array_equal(speed, ref.generate(next(s for s in ref.signals if s.name == "speed_rpm")))
 
 
@@ -167,7 +167,7 @@ def test_fmu_model_and_network_parameters_choose_the_artifact(project_fmus):
     from cosim.master import simulate as run
 
     def go(ctrl, **params):
-        sc = closed_loop(str(project_fmus[ctrl]), TRANSIENT_SPEED, 200, seed=4, plant=str(project_fmus["EnginePlant"]),
+        sc = closed_loop_scenario(str(project_fmus[ctrl]), TRANSIENT_SPEED, 200, seed=4, plant=str(project_fmus["EnginePlant"]),
                          controller_parameters=params)
         return run(sc)
 

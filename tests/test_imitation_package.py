@@ -19,7 +19,7 @@ def _imports_torch(code: str) -> bool:
 def test_evaluation_and_cli_help_do_not_import_torch() -> None:
     assert not _imports_torch(
         "import contextlib, io\nimport cosim.imitation as im\nfrom cosim.__main__ import main\n"
-        "im.evaluate_gap, im.core_from, im.export_weights, im.closed_loop\n"
+        "im.evaluate_gap, im.core_from, im.export_weights, im.run_in_process\n"
         "with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):\n"
         "    main(['train-imitation', '--help'])")
     assert im.train.__module__ == "cosim.imitation.training" and "torch" in sys.modules  # loaded on use

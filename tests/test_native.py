@@ -19,7 +19,7 @@ from controllers_fmu.imitation.core import ImitationController, default_weights_
 from cosim.build import c_compiler
 from cosim.export_c import export_c
 from cosim.master import simulate
-from cosim.scenario import closed_loop
+from cosim.scenario import closed_loop_scenario
 
 
 @pytest.fixture(scope="module")
@@ -170,7 +170,7 @@ def test_closed_loop_commands_equal_the_python_fmu(project_fmus, native_fmu, spe
     ImitationMPC.fmu's to 1e-9."""
     runs = {}
     for name, path in (("py", project_fmus["ImitationMPC"]), ("c", native_fmu)):
-        sc = closed_loop(str(path), speed, 10_000, seed=11, plant=str(project_fmus["EnginePlant"]),
+        sc = closed_loop_scenario(str(path), speed, 10_000, seed=11, plant=str(project_fmus["EnginePlant"]),
                          plant_parameters={"noise_on": False})
         res = simulate(sc)
         assert res.ok, res.error

@@ -16,7 +16,7 @@ from libcosimpy.CosimObserver import CosimObserver
 from libcosimpy.CosimSlave import CosimLocalSlave
 
 from cosim.master import simulate
-from cosim.scenario import closed_loop
+from cosim.scenario import closed_loop_scenario
 from cosim.ssp import export_ssp, run_in_libcosim, system_structure
 
 N = 200
@@ -24,7 +24,7 @@ OBSERVE = {"plant": ["torque_Nm", "nox_ppm", "p_man_kPa"], "ctrl": ["fuel_mg", "
 
 
 def _scenario(project_fmus, controller, speed=1500.0, n=N):
-    return closed_loop(str(project_fmus[controller]), speed, n, seed=7, plant=str(project_fmus["EnginePlant"]),
+    return closed_loop_scenario(str(project_fmus[controller]), speed, n, seed=7, plant=str(project_fmus["EnginePlant"]),
                        plant_parameters={"noise_on": False, "seed": 7})
 
 

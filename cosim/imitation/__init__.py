@@ -67,6 +67,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+from ..closed_loop import NOMINAL_U, run_in_process, run_metrics
 from .cli import build_parser, command_line, main
 from .config import (
     DEFAULT_SVM_LPV,
@@ -88,7 +89,6 @@ from .dataset import (
 from .evaluate import evaluate_gap, gap_score
 from .experts import SyntheticExpert, expert_description, expert_name, make_expert, make_plant
 from .export import BOUNDS, INPUT_RANGES, core_from, export_weights, json_default, weight_arrays
-from .loop import NOMINAL_U, closed_loop, run_metrics
 from .report import format_accuracy, format_gap, report_markdown
 
 #: Names of the modules that import torch, loaded on first access.
@@ -111,9 +111,9 @@ def __dir__() -> list[str]:
 
 __all__ = [
     "BOUNDS", "DEFAULT_SVM_LPV", "INPUT_RANGES", "NOMINAL_U", "PAPER_ACCURACY", "REPO", "DataConfig", "Episode",
-    "EvalConfig", "Normalisation", "SyntheticExpert", "TrainConfig", "build_parser", "closed_loop", "command_line",
+    "EvalConfig", "Normalisation", "SyntheticExpert", "TrainConfig", "build_parser", "command_line",
     "core_from", "evaluate_gap", "expert_description", "expert_name", "export_weights", "format_accuracy",
     "format_gap", "gap_score", "generate_dataset", "json_default", "load_dataset", "main", "make_expert",
-    "make_plant", "paper_recipe", "report_markdown", "run_metrics", "save_dataset",
+    "make_plant", "paper_recipe", "report_markdown", "run_in_process", "run_metrics", "save_dataset",
     "torque_reference", "weight_arrays", *(n for n in _TORCH_NAMES if not n.startswith("_")),
 ]

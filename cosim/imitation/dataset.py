@@ -14,9 +14,9 @@ import numpy as np
 from controllers_fmu.imitation import INPUT_FEATURES, OUTPUT_FEATURES
 from cosim.signals_gen import random_steps
 
+from ..closed_loop import run_in_process
 from .config import DataConfig
 from .experts import expert_name, make_plant
-from .loop import closed_loop
 
 
 @dataclass
@@ -61,7 +61,7 @@ def generate_dataset(
         n = int(round(per_run_s / (120.0 / speed)))
         ref = torque_reference(n, ref_seed, cfg, speed)
         expert = expert_factory()
-        run = closed_loop(make_plant(plant_seed, cfg.noise), expert, ref, speed, warmup_cycles=cfg.warmup_cycles)
+        run = run_in_process(make_plant(plant_seed, cfg.noise), expert, ref, speed, warmup_cycles=cfg.warmup_cycles)
         eps.append(
             Episode(
                 features=run["features"],

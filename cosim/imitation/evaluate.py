@@ -11,10 +11,10 @@ import numpy as np
 from controllers_fmu.imitation import OUTPUT_FEATURES
 from controllers_fmu.lpv import nrmse
 
+from ..closed_loop import run_in_process, run_metrics
 from .config import DataConfig, EvalConfig
 from .dataset import torque_reference
 from .experts import make_plant
-from .loop import closed_loop, run_metrics
 
 
 def evaluate_gap(
@@ -32,9 +32,9 @@ def evaluate_gap(
         ref_seed, plant_seed = (int(s) % 2**31 for s in ss.generate_state(2))
         n = int(round(ev.duration_s / (120.0 / speed)))
         ref = torque_reference(n, ref_seed, data_cfg, speed)
-        r_exp = closed_loop(make_plant(plant_seed, data_cfg.noise), expert_factory(), ref, speed,
+        r_exp = run_in_process(make_plant(plant_seed, data_cfg.noise), expert_factory(), ref, speed,
                             warmup_cycles=data_cfg.warmup_cycles)
-        r_net = closed_loop(make_plant(plant_seed, data_cfg.noise), ctrl_factory(), ref, speed,
+        r_net = run_in_process(make_plant(plant_seed, data_cfg.noise), ctrl_factory(), ref, speed,
                             warmup_cycles=data_cfg.warmup_cycles)
         me, mn = run_metrics(r_exp, ref, speed), run_metrics(r_net, ref, speed)
         gap = {

@@ -18,11 +18,11 @@ from torch import nn
 from controllers_fmu.imitation import OUTPUT_FEATURES
 from controllers_fmu.lpv import nrmse
 
+from ..closed_loop import run_in_process
 from .config import DataConfig, TrainConfig
 from .dataset import Episode, Normalisation, torque_reference
 from .experts import make_plant
 from .export import core_from
-from .loop import closed_loop
 from .network import ImitationNet, make_windows
 
 
@@ -154,7 +154,7 @@ def dagger(
             ref_seed, plant_seed = (int(v) % 2**31 for v in s.generate_state(2))
             n = int(round(round_s / len(data_cfg.speeds_rpm) / (120.0 / speed)))
             ref = torque_reference(n, ref_seed, data_cfg, speed)
-            run = closed_loop(make_plant(plant_seed, data_cfg.noise), core_from(model, norm), ref, speed,
+            run = run_in_process(make_plant(plant_seed, data_cfg.noise), core_from(model, norm), ref, speed,
                               expert=expert_factory(), beta=beta, warmup_cycles=data_cfg.warmup_cycles)
             new.append(Episode(run["features"], run["label"], float(speed), n,
                                {"kind": f"dagger round {r + 1}", "speed_rpm": float(speed), "n_cycles": n,

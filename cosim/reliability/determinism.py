@@ -20,11 +20,11 @@ def run_determinism(targets: dict[str, dict[str, Any]], n_cycles: int = 400, see
     process, in local processes and on a Dask ``LocalCluster`` must give bit-identical
     numbers (wall-clock columns excluded); different seeds must differ."""
     from ..executor import InProcessExecutor, make_executor, run_scenarios
-    from ..scenario import closed_loop
+    from ..scenario import closed_loop_scenario
 
     plant = targets["EnginePlant"]["path"]
     ctrls = [c for c in (controllers or list(CONTROLLERS)) if "path" in targets.get(c, {})]
-    scen = [closed_loop(targets[c]["path"], 1500.0, n_cycles, s, plant=plant, name=f"{c}_seed{s}",
+    scen = [closed_loop_scenario(targets[c]["path"], 1500.0, n_cycles, s, plant=plant, name=f"{c}_seed{s}",
                         plant_parameters={"noise_on": True, "seed": s}) for c in ctrls for s in seeds]
     t0 = time.perf_counter()
     with make_executor("processes", max_workers=2) as pool:

@@ -185,12 +185,12 @@ def solver_faults(n_cycles: int = 300, fail_at: int = 100, fail_for: int = 50, s
 
 def _solver_fault_run(core: str, cls: Any, model: Any, how: str, ref: Any, fail_at: int, fail_for: int,
                       box: dict[str, tuple[float, float]]) -> dict[str, Any]:
-    """One core with one failure mode, in the in-process closed loop (cosim.closed_loop)."""
+    """One core with one failure mode, in the in-process closed loop (cosim.closed_loop.run_in_process)."""
     from controllers_fmu.mpc.config import STATUS_DOC
     from controllers_fmu.mpc.problem import daqp_solve
     from fmus.engine import EngineModel
 
-    from ..closed_loop import closed_loop
+    from ..closed_loop import run_in_process
 
     solver = FailingSolver(daqp_solve, start=10 ** 9, count=fail_for, how=how)
     ctrl = cls(model, qp_solver=solver)
@@ -213,7 +213,7 @@ def _solver_fault_run(core: str, cls: Any, model: Any, how: str, ref: Any, fail_
 
     if fail_at == 0:
         solver.start = 0
-    closed_loop(EngineModel(), ctrl, ref, 1500.0, warmup_cycles=0, on_cycle=check)
+    run_in_process(EngineModel(), ctrl, ref, 1500.0, warmup_cycles=0, on_cycle=check)
     row = {"core": core, "failure": how, "cycles": len(ref), "fail_at_cycle": fail_at,
            "failed_qp_calls": solver.failed, "qp_calls": solver.calls, "bad_commands": bad,
            "status_before": dict(st_before), "status_during": dict(st_during),

@@ -89,10 +89,10 @@ def soak_one(controller_path: str, plant_path: str, n_cycles: int, seed: int = 1
              every: int | None = None) -> dict[str, Any]:
     """Closed loop plant + controller for ``n_cycles`` through the master in this process."""
     from .. import master
-    from ..scenario import closed_loop
+    from ..scenario import closed_loop_scenario
 
     every = every or max(1, n_cycles // 200)
-    sc = closed_loop(controller_path, 1500.0, n_cycles, seed, plant=plant_path,
+    sc = closed_loop_scenario(controller_path, 1500.0, n_cycles, seed, plant=plant_path,
                      plant_parameters={"noise_on": True, "seed": seed})
     probe = _SoakProbe(n_cycles, every)
     real = master._progress
