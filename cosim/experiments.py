@@ -39,7 +39,7 @@ CONTROLLERS: dict[str, str] = {
     "Imitative LPV-MPC": "ImitationMPC",
     "Imitative LPV-MPC (C)": "ImitationMPCNative",
 }
-#: The full-range controllers (issue 16): the LPV-MPC on the SVM-LPV model with speed in its
+#: The full-range controllers: the LPV-MPC on the SVM-LPV model with speed in its
 #: scheduling vector, and the imitation network trained on that LPV-MPC.
 FULL_RANGE: dict[str, tuple[str, dict[str, Any]]] = {
     "LPV-MPC (full range)": ("LpvMPC", {"model": "svm_lpv_full_range"}),

@@ -113,7 +113,7 @@ _NUMBER = re.compile(r"[-+]?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?")
 
 
 class WarningTally:
-    """An FMU's warnings during one run, kept to be printed once each at its end.
+    """An FMU's warnings (and error messages) during one run, kept to be printed once each at its end.
 
     FMUs log every event (a plant saturating its speed input logs it every cycle), as the
     FMI standard expects of them, so that any host sees them. This host prints each kind
@@ -125,7 +125,7 @@ class WarningTally:
         self.instance = instance
         self.kinds: dict[tuple[str, ...], dict[str, Any]] = {}
 
-    def add(self, text: str) -> None:
+    def add(self, text: str, level: int = logging.WARNING) -> None:
         m = _SATURATED.match(text)
         if m:
             key = ("saturated", m["signal"], m["lo"], m["hi"])
@@ -135,15 +135,17 @@ class WarningTally:
                 v = math.nan
         else:
             key, v = ("other", _NUMBER.sub("#", text)), math.nan
-        k = self.kinds.setdefault(key, {"count": 0, "first": text, "lo": math.inf, "hi": -math.inf})
+        k = self.kinds.setdefault(key, {"count": 0, "first": text, "lo": math.inf, "hi": -math.inf, "level": level})
         k["count"] += 1
         if math.isfinite(v):
             k["lo"], k["hi"] = min(k["lo"], v), max(k["hi"], v)
 
-    def lines(self, n_cycles: int) -> list[str]:
-        """One line per kind of warning."""
+    def lines(self, n_cycles: int, level: int = logging.WARNING) -> list[str]:
+        """One line per kind of message of this level."""
         out = []
         for key, k in self.kinds.items():
+            if k["level"] != level:
+                continue
             if key[0] == "saturated":
                 _, signal, lo, hi = key
                 seen = f"{k['lo']:g}" if k["lo"] == k["hi"] else f"{k['lo']:g} to {k['hi']:g}"
@@ -165,8 +167,8 @@ def _fmu_logger(_env: Any, instance: bytes, status: int, category: bytes, messag
     if lines is not None:
         lines.append(f"[{category.decode() if category else ''}] {text}")
     tally = _TALLIES.get(name)
-    if status == 1 and tally is not None:  # fmi2Warning during a run: printed once, at its end
-        tally.add(text)
+    if status in (1, 2, 3) and tally is not None:  # warnings and errors during a run: printed at its end
+        tally.add(text, logging.WARNING if status == 1 else logging.ERROR)
         log.debug("%s: %s", name, text)
         return
     log.log(_FMI_LEVEL.get(status, logging.INFO), "%s: %s", name, text)
@@ -521,6 +523,8 @@ def simulate(scenario: Scenario, progress: bool = False, raise_on_error: bool = 
                 bar.close()
         result = Result(scenario, _collect(plans, gen, t, h, k_done), error, time.perf_counter() - t_wall,
                         {"fmus": {i.name: str(i.path) for i in insts}, "ordering": ordering})
+        if error and k_done == 0 and (why := _refused_parameters(scenario, insts)):
+            result.meta["refused_parameters"] = why
     finally:
         for i in insts:
             i.close()
@@ -532,11 +536,31 @@ def simulate(scenario: Scenario, progress: bool = False, raise_on_error: bool = 
             log.warning("%s", line)
             warnings.append(line)
     result.meta["warnings"] = warnings
-    if error:
-        log.error(error)
+    if error:  # (a refused parameter is reported by the caller, in one line: here only with --debug)
+        level = logging.DEBUG if result.meta.get("refused_parameters") else logging.ERROR
+        for tally in tallies.values():  # the failing FMU's own messages are in ``error`` (its log)
+            for line in tally.lines(k_done, logging.ERROR):
+                if line.split(": ", 1)[0] not in error:
+                    log.log(level, "%s", line)
+        log.log(level, "%s", error)
         if raise_on_error:
             raise SimulationError(error, result)
     return result
+
+
+def _refused_parameters(scenario: Scenario, insts: list[FmuInstance]) -> str:
+    """Why a run failed in its first cycle, when an FMU refused the scenario's parameters at
+    initialisation (the project's shell logs "initialisation failed" and discards every step):
+    one line naming the file, the parameters and the FMU's reason (``result.meta
+    ["refused_parameters"]``; ``cosim run`` reports it as a bad input); "" otherwise."""
+    for i in insts:
+        ref = next(r for r in scenario.fmus if r.name == i.name)
+        said = [ln for ln in i.log if "initialisation failed" in ln]
+        if ref.parameters and said:
+            reason = said[-1].split("initialisation failed: ", 1)[-1]
+            return (f"{scenario.where}: fmus[{scenario.fmus.index(ref)}].parameters = {ref.parameters!r}: "
+                    f"FMU '{i.name}' ({i.path.name}) refused them at initialisation: {reason}")
+    return ""
 
 
 def _progress(n: int, desc: str) -> Any:

@@ -50,7 +50,7 @@ def _col(df: pd.DataFrame, inst: str, var: str) -> pd.Series | None:
 
 
 def _speed_varies(runs: dict[str, pd.DataFrame]) -> bool:
-    return any("ref.speed_rpm" in df and np.ptp(df["ref.speed_rpm"].to_numpy()) > 0 for df in runs.values())
+    return any("ref.speed_rpm" in df and len(df) and np.ptp(df["ref.speed_rpm"].to_numpy()) > 0 for df in runs.values())
 
 
 def six_panel_figure(runs: dict[str, pd.DataFrame], title: str = "") -> Figure:

@@ -47,6 +47,8 @@ def main(argv: list[str] | None = None) -> int:
     ref = None if args.relative_to is None else _load(args.relative_to, args.cycles)
     out = args.out or RESULTS / "run" / args.scenario.stem
     res = simulate(sc, progress=not args.no_progress)
+    if res.meta.get("refused_parameters"):
+        raise InputError(res.meta["refused_parameters"])
     res.write(out, args.format)
     m = summary(res.data)
     (out / "summary.json").write_text(json.dumps(m, indent=2))

@@ -415,7 +415,7 @@ CONTROLLER_WIRING: tuple[tuple[str, str], ...] = (
 )
 
 
-#: The transient speed trace of the full-range comparison (issue 16): random holds over
+#: The transient speed trace of the full-range comparison: random holds over
 #: 1000-2400 rpm, 150-400 cycles each, joined by ramps of 50-250 cycles.
 TRANSIENT_SPEED: dict[str, Any] = {"kind": "random_ramps", "lo": 1000.0, "hi": 2400.0, "hold_min": 150,
                                    "hold_max": 400, "ramp_min": 50, "ramp_max": 250}

@@ -81,12 +81,36 @@ def test_bad_scenario_is_one_line_naming_file_key_value_allowed(case, project_fm
     assert str(path) in one_line_error(capsys)
 
 
+def test_a_parameter_value_the_fmu_refuses_is_one_line(project_fmus, tmp_path, capsys):
+    path = scenario_file(tmp_path, project_fmus, (f'path = "{project_fmus["BenchmarkECU"].as_posix()}"',
+                                                  f'path = "{project_fmus["LpvMPC"].as_posix()}", '
+                                                  'parameters = { model = "svm_lpv_bogus" }'))
+    assert main(["run", str(path), "--no-progress", "--out", str(tmp_path / "out")]) == 2
+    err = one_line_error(capsys)
+    for w in (str(path), "fmus[0].parameters", "svm_lpv_bogus", "refused them at initialisation", "choose one of"):
+        assert w in err, (w, err)
+
+
 def test_missing_file_and_bad_cycles_are_one_line(tmp_path, project_fmus, capsys):
     assert main(["run", str(tmp_path / "absent.toml")]) == 2
     assert "absent.toml: the scenario file does not exist" in one_line_error(capsys)
     path = scenario_file(tmp_path, project_fmus)
     assert main(["run", str(path), "--cycles", "0"]) == 2
     assert "--cycles 0" in one_line_error(capsys)
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--controllers", "LPVMPC"], ["--controllers = 'LPVMPC'", "did you mean 'LPV-MPC'", "BenchmarkECU"]),
+    (["--speeds", "-5"], ["--speeds = -5.0", "> 0 rpm"]),
+    (["--cycles", "0"], ["--cycles = 0", ">= 1"]),
+    (["--fmu-dir", "EMPTY"], ["--fmu-dir", "lacks EnginePlant.fmu"]),
+])
+def test_bad_compare_options_are_one_line(args, words, tmp_path, capsys):
+    args = [str(tmp_path) if a == "EMPTY" else a for a in args]
+    assert main(["compare", *args, "--no-variants", "--executor", "inprocess", "--out", str(tmp_path / "o")]) == 2
+    err = one_line_error(capsys)
+    for w in words:
+        assert w in err, (w, err)
 
 
 def test_debug_shows_the_traceback_and_no_debug_does_not(project_fmus, tmp_path):
