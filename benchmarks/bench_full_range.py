@@ -116,7 +116,7 @@ def table_targets(path: Path, keys: list[str] | None = None) -> list[Target]:
 
     t = pd.read_csv(path)
     out: list[Target] = []
-    for s, g in t.groupby("speed_rpm", sort=False):
+    for s, g in t.groupby(t["scenario"].str.removesuffix("rpm") if "scenario" in t else t["speed_rpm"], sort=False):
         by = g.set_index("controller")
         if keys and str(s) not in keys:
             continue
