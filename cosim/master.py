@@ -91,7 +91,7 @@ def resolve_fmu(path: str) -> Path:
     if path in ALL_FMUS:
         built = ensure_built([path])
         if path not in built:
-            raise FileNotFoundError(f"FMU {path!r} cannot be built here (no C compiler)")
+            raise InputError(f"FMU {path!r} cannot be built here: it needs a C compiler (cc, gcc or clang)")
         return built[path]
     p = Path(path)
     if not p.exists():

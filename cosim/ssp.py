@@ -17,6 +17,7 @@ variable step size, which SSP's fixed-step masters do not have.
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 import zipfile
 from pathlib import Path
@@ -156,7 +157,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("scenario", type=Path, help="scenario file (.toml or .json)")
     ap.add_argument("out", type=Path, help="the .ssp archive to write")
     a = ap.parse_args(argv)
-    path = export_ssp(load_scenario(a.scenario), a.out)  # a bad input: InputError, one line from cosim.__main__
+    try:  # a bad scenario value is an InputError: one line and exit 2, from cosim.__main__
+        path = export_ssp(load_scenario(a.scenario), a.out)
+    except (KeyError, FileNotFoundError) as exc:
+        print(f"export-ssp: {exc}", file=sys.stderr)
+        return 2
     print(f"{path}: SystemStructure.ssd + FMUs (open it in an SSP tool, e.g. libcosim)")
     return 0
 
