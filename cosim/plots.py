@@ -87,7 +87,7 @@ def six_panel_figure(runs: dict[str, pd.DataFrame], title: str = "") -> Figure:
                bbox_to_anchor=(0.5, 1.0 - (0.3 if title else 0.05) / h), frameon=False)
     if title:
         fig.suptitle(title, y=1.0 - 0.05 / h, va="top", fontsize=11)
-    top = 1.0 - ((0.3 if title else 0.05) + 0.17 * -(-len(names) // ncol)) / h
+    top = 1.0 - ((0.3 if title else 0.05) + 0.17 * -(-len(names) // ncol) - 0.12) / h  # tight_layout pads too
     fig.tight_layout(rect=(0, 0, 1, top))
     return fig
 
