@@ -33,6 +33,8 @@ from __future__ import annotations
 
 import ctypes
 import logging
+import math
+import re
 import shutil
 import tempfile
 import time
@@ -44,7 +46,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .scenario import Scenario
+from fmu_common.signals import cycle_time_s
+
+from .scenario import ORDERINGS, InputError, Scenario, check_names, torque_reference_warnings
 
 log = logging.getLogger("cosim.master")
 
@@ -64,7 +68,7 @@ def step_times(speed_rpm: np.ndarray, t0_s: float = 0.0) -> tuple[np.ndarray, np
     speed_rpm = np.asarray(speed_rpm, dtype=float)
     if not np.all(np.isfinite(speed_rpm)) or np.any(speed_rpm <= 0):
         raise ValueError("speed profile must be finite and > 0 rpm in every cycle")
-    h = 120.0 / speed_rpm
+    h = cycle_time_s(speed_rpm)
     n = len(h)
     if np.all(speed_rpm == speed_rpm[0]):
         return t0_s + np.arange(n) * h[0], h
@@ -87,11 +91,11 @@ def resolve_fmu(path: str) -> Path:
     if path in ALL_FMUS:
         built = ensure_built([path])
         if path not in built:
-            raise FileNotFoundError(f"FMU {path!r} cannot be built here (no C compiler)")
+            raise InputError(f"FMU {path!r} cannot be built here: it needs a C compiler (cc, gcc or clang)")
         return built[path]
     p = Path(path)
     if not p.exists():
-        raise FileNotFoundError(f"FMU {path!r} is neither a project FMU ({', '.join(ALL_FMUS)}) nor an existing file")
+        raise InputError(f"FMU {path!r} is neither a project FMU ({', '.join(ALL_FMUS)}) nor an existing file")
     return p
 
 
@@ -102,6 +106,59 @@ def resolve_fmu(path: str) -> Path:
 _LOGS: dict[str, deque] = {}
 _CALLBACKS: Any = None
 
+#: a saturation warning of the plant core: "speed_rpm=9000 outside [500, 3000], saturated to 3000"
+_SATURATED = re.compile(r"^(?P<signal>\w+)=(?P<value>\S+) outside \[(?P<lo>[^,\]]+), (?P<hi>[^\]]+)\], "
+                        r"saturated to \S+$")
+_NUMBER = re.compile(r"[-+]?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?")
+
+
+class WarningTally:
+    """An FMU's warnings (and error messages) during one run, kept to be printed once each at its end.
+
+    FMUs log every event (a plant saturating its speed input logs it every cycle), as the
+    FMI standard expects of them, so that any host sees them. This host prints each kind
+    once per run: a saturation once per signal, with its count of cycles and the range of
+    the values seen; any other warning once (the first text) with its count, warnings that
+    differ only in their numbers counting as one kind."""
+
+    def __init__(self, instance: str) -> None:
+        self.instance = instance
+        self.kinds: dict[tuple[str, ...], dict[str, Any]] = {}
+
+    def add(self, text: str, level: int = logging.WARNING) -> None:
+        m = _SATURATED.match(text)
+        if m:
+            key = ("saturated", m["signal"], m["lo"], m["hi"])
+            try:
+                v = float(m["value"])
+            except ValueError:
+                v = math.nan
+        else:
+            key, v = ("other", _NUMBER.sub("#", text)), math.nan
+        k = self.kinds.setdefault(key, {"count": 0, "first": text, "lo": math.inf, "hi": -math.inf, "level": level})
+        k["count"] += 1
+        if math.isfinite(v):
+            k["lo"], k["hi"] = min(k["lo"], v), max(k["hi"], v)
+
+    def lines(self, n_cycles: int, level: int = logging.WARNING) -> list[str]:
+        """One line per kind of message of this level."""
+        out = []
+        for key, k in self.kinds.items():
+            if k["level"] != level:
+                continue
+            if key[0] == "saturated":
+                _, signal, lo, hi = key
+                seen = f"{k['lo']:g}" if k["lo"] == k["hi"] else f"{k['lo']:g} to {k['hi']:g}"
+                out.append(f"{self.instance}: {signal} outside [{lo}, {hi}] in {k['count']} of {n_cycles} cycles "
+                           f"(values {seen}), saturated to the range")
+            else:
+                more = f" ({k['count']} times in {n_cycles} cycles)" if k["count"] > 1 else ""
+                out.append(f"{self.instance}: {k['first']}{more}")
+        return out
+
+
+_TALLIES: dict[str, WarningTally] = {}
+
 
 def _fmu_logger(_env: Any, instance: bytes, status: int, category: bytes, message: bytes) -> None:
     name = instance.decode("utf-8", "replace") if instance else "?"
@@ -109,6 +166,11 @@ def _fmu_logger(_env: Any, instance: bytes, status: int, category: bytes, messag
     lines = _LOGS.get(name)
     if lines is not None:
         lines.append(f"[{category.decode() if category else ''}] {text}")
+    tally = _TALLIES.get(name)
+    if status in (1, 2, 3) and tally is not None:  # warnings and errors during a run: printed at its end
+        tally.add(text, logging.WARNING if status == 1 else logging.ERROR)
+        log.debug("%s: %s", name, text)
+        return
     log.log(_FMI_LEVEL.get(status, logging.INFO), "%s: %s", name, text)
 
 
@@ -258,8 +320,13 @@ _STATUS = {2: "fmi2Discard", 3: "fmi2Error", 4: "fmi2Fatal", 5: "fmi2Pending"}
 
 def _raw_calls(fmu: Any) -> tuple[Any, Any, Any]:
     """The FMU's fmi2SetReal, fmi2DoStep, fmi2GetReal as plain ctypes functions returning the
-    status (fmpy's checked wrappers cost a Python call each; fmpy 0.3.32 keeps the raw ones in
-    ``_functions``), falling back to the checked wrappers (which raise) when absent."""
+    status, falling back to fmpy's checked wrappers (which raise) when absent.
+
+    Why fmpy's private ``_functions``: fmpy's public calls (``FMU2Slave.doStep`` and the
+    ``fmi2DoStep`` attributes) are checked wrappers that cost a Python call and a status
+    check each, which is most of the master's per-cycle time; fmpy (0.3.32, pinned) has no
+    public way to the raw ctypes functions, and ``_functions`` holds them. A change there
+    falls back to the public wrappers, so it costs speed, never correctness."""
     raw = getattr(fmu, "_functions", {})
     names = ("fmi2SetReal", "fmi2DoStep", "fmi2GetReal")
     if all(n in raw for n in names):
@@ -275,9 +342,6 @@ def _raw_calls(fmu: Any) -> tuple[Any, Any, Any]:
         return call
 
     return tuple(checked(getattr(fmu, n)) for n in names)  # type: ignore[return-value]
-
-
-ORDERINGS = ("gauss-seidel", "jacobi")
 
 
 @dataclass
@@ -308,7 +372,8 @@ def _wire(scenario: Scenario, insts: list[FmuInstance], gen: dict[str, np.ndarra
     for src, _ in scenario.connections:
         s_inst, s_var = src.split(".", 1)
         if s_var not in outs[s_inst]:
-            raise KeyError(f"connection source {src!r}: {s_var!r} is not a Real output of {s_inst}")
+            raise InputError(f"{scenario.where}: connection source {src!r}: {s_var!r} is not a Real output of "
+                             f"{s_inst}; its Real outputs: {', '.join(outs[s_inst])}")
     feeds: dict[str, list[tuple[str, Any]]] = {i.name: [] for i in insts}
     for src, dst in scenario.connections:
         d_inst, d_var = dst.split(".", 1)
@@ -414,21 +479,37 @@ def simulate(scenario: Scenario, progress: bool = False, raise_on_error: bool = 
     """Run ``scenario``; return its :class:`Result` (``result.error`` set if an FMU failed).
 
     ``ordering`` (default: the scenario's, itself ``"gauss-seidel"`` unless set) is
-    ``"gauss-seidel"`` or ``"jacobi"`` (see :func:`_run`)."""
+    ``"gauss-seidel"`` or ``"jacobi"`` (see :func:`_run`). A variable or parameter name the
+    FMUs do not have raises :class:`~cosim.scenario.InputError` before the first step. The
+    FMUs' warnings are printed once per kind at the end of the run (:class:`WarningTally`)
+    and kept in ``result.meta["warnings"]``."""
     ordering = ordering or scenario.ordering
     if ordering not in ORDERINGS:
         raise ValueError(f"unknown ordering {ordering!r}; known: {', '.join(ORDERINGS)}")
     t_wall = time.perf_counter()
     gen = {s.name: scenario.generate(s) for s in scenario.signals}
     t, h = step_times(gen["speed_rpm"], scenario.t0_s)
+    warnings = torque_reference_warnings(scenario, gen)
+    for w in warnings:
+        log.warning("%s", w)
     insts: list[FmuInstance] = []
+    tallies = {ref.name: WarningTally(ref.name) for ref in scenario.fmus}
+    _TALLIES.update(tallies)
+    k_done = 0
     try:
         for ref in scenario.fmus:
             insts.append(FmuInstance(ref.name, resolve_fmu(ref.path), ref.parameters))
+        check_names(scenario, {i.name: i.vars for i in insts})
         for i in insts:
             try:
                 i.initialize(scenario.t0_s)
             except Exception as exc:  # noqa: BLE001 - name the FMU and show its log
+                ref = next(r for r in scenario.fmus if r.name == i.name)
+                if ref.parameters:  # most likely a parameter value the FMU refuses: say which, in one line
+                    last = list(i.log)[-1] if i.log else str(exc)
+                    raise InputError(f"{scenario.where}: fmus[{scenario.fmus.index(ref)}].parameters = "
+                                     f"{ref.parameters!r}: FMU '{i.name}' ({i.path.name}) refused to initialise "
+                                     f"with them: {last}") from exc
                 raise SimulationError(f"FMU '{i.name}' ({i.path.name}) failed to initialise: {exc}\n"
                                       f"its log:\n{i.last_log()}") from exc
         plans = _wire(scenario, insts, gen)
@@ -442,14 +523,44 @@ def simulate(scenario: Scenario, progress: bool = False, raise_on_error: bool = 
                 bar.close()
         result = Result(scenario, _collect(plans, gen, t, h, k_done), error, time.perf_counter() - t_wall,
                         {"fmus": {i.name: str(i.path) for i in insts}, "ordering": ordering})
+        if error and k_done == 0 and (why := _refused_parameters(scenario, insts)):
+            result.meta["refused_parameters"] = why
     finally:
         for i in insts:
             i.close()
-    if error:
-        log.error(error)
+        for name, tally in tallies.items():
+            if _TALLIES.get(name) is tally:
+                del _TALLIES[name]
+    for tally in tallies.values():
+        for line in tally.lines(k_done):
+            log.warning("%s", line)
+            warnings.append(line)
+    result.meta["warnings"] = warnings
+    if error:  # (a refused parameter is reported by the caller, in one line: here only with --debug)
+        level = logging.DEBUG if result.meta.get("refused_parameters") else logging.ERROR
+        for tally in tallies.values():  # the failing FMU's own messages are in ``error`` (its log)
+            for line in tally.lines(k_done, logging.ERROR):
+                if line.split(": ", 1)[0] not in error:
+                    log.log(level, "%s", line)
+        log.log(level, "%s", error)
         if raise_on_error:
             raise SimulationError(error, result)
     return result
+
+
+def _refused_parameters(scenario: Scenario, insts: list[FmuInstance]) -> str:
+    """Why a run failed in its first cycle, when an FMU refused the scenario's parameters at
+    initialisation (the project's shell logs "initialisation failed" and discards every step):
+    one line naming the file, the parameters and the FMU's reason (``result.meta
+    ["refused_parameters"]``; ``cosim run`` reports it as a bad input); "" otherwise."""
+    for i in insts:
+        ref = next(r for r in scenario.fmus if r.name == i.name)
+        said = [ln for ln in i.log if "initialisation failed" in ln]
+        if ref.parameters and said:
+            reason = said[-1].split("initialisation failed: ", 1)[-1]
+            return (f"{scenario.where}: fmus[{scenario.fmus.index(ref)}].parameters = {ref.parameters!r}: "
+                    f"FMU '{i.name}' ({i.path.name}) refused them at initialisation: {reason}")
+    return ""
 
 
 def _progress(n: int, desc: str) -> Any:
