@@ -51,7 +51,7 @@ def production_soi_deg_atdc(fuel_mg: float, speed_rpm: float = 1500.0) -> float:
 
     At 1500 rpm: 0 up to FQ 25 mg, retarded linearly to 4 at 85 mg and above
     (light load advanced, full load retarded to hold NOx and peak pressure);
-    0.5 CAD earlier per 100 rpm below 1500 rpm (design/plant.md and the paper:
+    0.5 CAD earlier per 100 rpm below 1500 rpm (docs/plant-notes.md and the paper:
     the production calibration advances SOI at lower speed) and 0.6 CAD earlier
     per 100 rpm above (the usual advance with speed, which keeps the phasing as
     the delay in CAD grows; chosen so the 1750-2500 rpm data are matched).
@@ -108,7 +108,7 @@ def load_production_data(
 class TargetRow:
     """One calibration target: the target as stated, the band applied, model value, error.
 
-    ``target`` is the target as its source states it (design/plant.md, the CSV fit, the
+    ``target`` is the target as its source states it (docs/plant-notes.md, the CSV fit, the
     paper); ``[lo, hi]`` is the band the check applies. ``stated`` is the stated target as
     a numeric range where it is a range or a bound and differs from the band (e.g. NOx
     "170-350" checked against [130, 350]); ``None`` where the stated target is the band
@@ -210,7 +210,7 @@ def _model_at(params: EngineParams, fuel: float, soi: float, vgt: float, n: floa
 
 
 def evaluate_targets(params: EngineParams | None = None) -> list[TargetRow]:
-    """Compute every calibration target of design/plant.md (1500 rpm unless stated)."""
+    """Compute every calibration target of docs/plant-notes.md (1500 rpm unless stated)."""
     p = params if params is not None else EngineParams()
     n = SPEED_CAL_RPM
     rows: list[TargetRow] = []
@@ -244,7 +244,7 @@ def evaluate_targets(params: EngineParams | None = None) -> list[TargetRow]:
         TargetRow("torque RMS error vs CSV (19 pts)", "<= 15", 0.0, 15.0, rms_t, "N*m", 0.0)
     )
     # efficiency
-    # design/plant.md: ~20 % at 68 N*m, 31 % at 170 N*m, 34-37 % at 370 N*m and above
+    # docs/plant-notes.md: ~20 % at 68 N*m, 31 % at 170 N*m, 34-37 % at 370 N*m and above
     for t_ref, target, stated, lo, hi, ref in (
         (68.0, "~20", None, 17.0, 23.0, 20.0),
         (170.0, "~31", None, 28.5, 33.5, 31.0),
@@ -294,7 +294,7 @@ def evaluate_targets(params: EngineParams | None = None) -> list[TargetRow]:
             (170.0, 350.0),
         )
     )
-    # manifold pressure (design/plant.md: ~1.05-1.3 bar at low fuel, 1.6-2.3 bar at 80 mg) and lambda
+    # manifold pressure (docs/plant-notes.md: ~1.05-1.3 bar at low fuel, 1.6-2.3 bar at 80 mg) and lambda
     for f, target, stated, lo, hi, ref in (
         (10.0, "105-130", (105.0, 130.0), 100.0, 135.0, 115.0),
         (20.0, "105-130", (105.0, 130.0), 105.0, 135.0, 118.0),

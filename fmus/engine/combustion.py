@@ -15,7 +15,7 @@ One call of :func:`combustion_cycle` evaluates one engine cycle of one
        beta = 1 - 0.926 phi^0.37 / tau_id[ms]^0.26   (Watson's premixed fraction),
 
    the diffusion duration growing with the injection duration (FQ / injection rate).
-4. Gross indicated efficiency (control-oriented form asked for in design/plant.md)::
+4. Gross indicated efficiency (control-oriented form asked for in docs/plant-notes.md)::
 
        eta_ig = kappa (1 - r_c^(1-gamma(lambda))) eta_comb(lambda) x_b(EVO) f_phase(CA50),
        gamma(lambda) = gamma0 - gamma_lam/lambda          (fuel-air cycle trend [HEY 5.5]),

@@ -7,7 +7,7 @@ invalid parameter set fails at construction, never in the middle of a run.
 Sources named in the fields:
 
 * [QSB] Cummins QSB4.5 160 data sheet: 4 cyl, bore 102 mm, stroke 138 mm,
-  compression ratio 17.3, 119 kW, 624 N*m peak (via design/plant.md).
+  compression ratio 17.3, 119 kW, 624 N*m peak (via docs/plant-notes.md).
 * [WE11] Wahlstrom & Eriksson (2011), Proc. IMechE D 225(7), Linkoping mean-value
   diesel model, published Scania 13 L values; "scaled" means similarity scaling to
   4.5 L (flows with V_d, wheel radius with sqrt(V_d ratio), inertia with radius^5).
@@ -18,9 +18,9 @@ Sources named in the fields:
 * [CF65] Chen & Flynn (1965), SAE 650733, FMEP = A + B p_max + C S_p + D S_p^2.
 * [CSV] cosim/data/engine_nox_production.csv (production ECU, ~1500 rpm).
 * [FIT] fitted in cosim/plant_calibration.py against [CSV] and the targets of
-  design/plant.md (see that script's table for how close the fit comes).
+  docs/plant-notes.md (see that script's table for how close the fit comes).
 * [PHASE] combustion phasing: the brake optimum (maximum brake torque, MBT) of a DI diesel
-  lies at CA50 about 6-9 CAD aTDC (issue 15, design/plant.md "~8"). It lies after TDC because
+  lies at CA50 about 6-9 CAD aTDC (issue 15, docs/plant-notes.md "~8"). It lies after TDC because
   wall heat transfer and friction both delay the optimum of the combustion phase from TDC
   (Beccari, Beccari & Pipitone 2010, "An analytical approach for the evaluation of the optimal
   combustion phase in spark ignition engines", ASME J. Eng. Gas Turbines Power 132(3) 032802;
