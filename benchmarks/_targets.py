@@ -10,12 +10,22 @@ target is printed and the exit status is 1 when any target is missed.
 limits are multiplied by S, lower limits divided by S. It exists so that a test
 can show that the check can fail (``--target-scale 1e-9`` makes every target
 impossible) and pass (``1e9``) without depending on how loaded the machine is.
+
+``--docs`` (added with the others) also writes the script's figures, machine and load to
+``docs/generated/bench_<name>.md`` (``_report.py``), from :func:`verdict`.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from dataclasses import dataclass
+from pathlib import Path
+
+if str(Path(__file__).resolve().parent) not in sys.path:  # _report beside this file, however it is loaded
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import _report  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -45,11 +55,15 @@ def add_check_options(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--target-scale", type=float, default=1.0,
                     help="with --check: multiply upper limits by this and divide lower limits by it "
                          "(< 1 tightens every target; default 1, the stated targets)")
+    _report.add_docs_option(ap)
 
 
 def verdict(targets: list[Target], args: argparse.Namespace) -> int:
     """Exit status of a benchmark: 0 without ``--check``; with it, print each target's line
-    and return 1 when any is missed or none was measured (0 when all are met)."""
+    and return 1 when any is missed or none was measured (0 when all are met). With ``--docs``
+    the figures also go to ``docs/generated/bench_<script>.md``."""
+    _report.write_report(Path(sys.argv[0]).stem.removeprefix("bench_"), args, targets,
+                         float(getattr(args, "target_scale", 1.0) or 1.0))
     if not getattr(args, "check", False):
         return 0
     scale = float(args.target_scale)

@@ -33,6 +33,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+import _report  # noqa: E402
+
 from cosim.build import SPECS, c_compiler, ensure_built  # noqa: E402
 
 
@@ -83,6 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--baseline", action="store_true", help="also run pythonfmu's own binary")
     ap.add_argument("--fmus", nargs="*", default=list(SPECS))
     ap.add_argument("--check", action="store_true", help="exit 1 when any run of our FMUs did not exit 0")
+    _report.add_docs_option(ap)
     a = ap.parse_args(argv)
     cc = c_compiler()
     if cc is None:
@@ -116,6 +119,7 @@ def main(argv: list[str] | None = None) -> int:
                     cells.append(f"{bad:>3d}/{a.runs:<3d} bad".rjust(13))
                 print(f"{variant:10s} {name:13s} " + " ".join(cells), flush=True)
         print(f"\nnon-zero exits of our FMUs: {bad_ours}")
+        _report.write_report("exit", a)
         return 1 if (a.check and bad_ours) else 0
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

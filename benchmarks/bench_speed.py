@@ -48,6 +48,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+import _report  # noqa: E402
+
 from controllers_fmu.base import Measurement  # noqa: E402
 from controllers_fmu.imitation import ImitationController, default_weights_path  # noqa: E402
 from controllers_fmu.lpv import SvmLpvModel  # noqa: E402
@@ -240,6 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fmu-dir", type=Path, default=None, help="folder with the FMUs (default: build/fmus, built if needed)")
     ap.add_argument("--check", action="store_true", help="exit 1 when a target is missed")
     ap.add_argument("--json", type=Path, default=None, help="write every figure to this JSON file")
+    _report.add_docs_option(ap)
     args = ap.parse_args(argv)
 
     load0 = os.getloadavg()
@@ -345,6 +348,7 @@ def main(argv: list[str] | None = None) -> int:
     res["figures"], res["missed"] = figures, missed
     if args.json:
         args.json.write_text(json.dumps(res, indent=1, default=float))
+    _report.write_report("speed", args)
     if args.check and missed:
         print(f"check: {len(missed)} target(s) missed", file=sys.stderr)
         return 1
