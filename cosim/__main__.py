@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "export-ssp": ("cosim.ssp", "write a scenario as an SSP 1.0 archive (SystemStructure.ssd + FMUs)"),
     "reproduce": ("cosim.reproduce", "the whole paper from scratch, cached by stage"),
     "reliability": ("cosim.reliability", "fuzz, soak, fault and determinism checks of every FMU"),
+    "docs": ("cosim.docs", "write the README's and the docs' result tables from the commands' outputs"),
 }
 
 
