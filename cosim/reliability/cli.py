@@ -1,7 +1,7 @@
 """Reliability of every FMU and of the master at scale (issue 8): fuzz, soak, faults, determinism.
 
 The command line ``python -m cosim reliability <command> [options]`` (also
-``python -m cosim.reliability``); see the package docstring and docs/RELIABILITY.md.
+``python -m cosim.reliability``); see the package docstring and docs/reliability.md.
 """
 
 from __future__ import annotations
