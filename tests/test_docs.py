@@ -10,6 +10,7 @@ look like one.
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import subprocess
@@ -203,3 +204,33 @@ def test_a_broken_link_a_missing_snippet_or_an_unlisted_page_fails_the_strict_bu
                           cwd=site, capture_output=True, text=True, timeout=300)
     assert proc.returncode != 0
     assert expect in proc.stdout + proc.stderr
+
+
+# ----------------------------------------------------------------------------- benchmark reports
+def test_a_benchmark_report_names_its_machine_and_load(tmp_path, monkeypatch):
+    import argparse
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_report", REPO / "benchmarks" / "_report.py")
+    report = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(report)
+    targets_spec = importlib.util.spec_from_file_location("bench_targets_for_report",
+                                                          REPO / "benchmarks" / "_targets.py")
+    targets = importlib.util.module_from_spec(targets_spec)
+    sys.modules[targets_spec.name] = targets
+    targets_spec.loader.exec_module(targets)
+    monkeypatch.setattr(sys, "stdout", sys.stdout)  # restored after the test: capture() replaces it
+    monkeypatch.setattr(sys, "argv", ["bench_demo.py", "--cycles", "10"])
+    ap = argparse.ArgumentParser()
+    report.add_docs_option(ap)
+    print("demo figure: median 1.234 ms")
+    t = targets.Target("demo median", 1.234, 2.0, "ms", basis="10 cycles")
+    assert report.write_report("demo", ap.parse_args([]), [t], out_dir=tmp_path) is None  # no --docs: nothing
+    path = report.write_report("demo", ap.parse_args(["--docs"]), [t], out_dir=tmp_path)
+    text = path.read_text()
+    assert path.name == "bench_demo.md"
+    assert f"{report.cpu_model()}, {os.cpu_count()} logical CPUs" in text
+    assert "Load average (1 / 5 / 15 min) at the start:" in text and "at the end:" in text
+    assert "demo figure: median 1.234 ms" in text  # what the script printed
+    assert "| demo median (10 cycles) | 1.234 ms | <= 2 ms | met |" in text
+    assert "python benchmarks/bench_demo.py --cycles 10" in text
