@@ -50,18 +50,23 @@ def prose(text: str) -> str:
     comments, snippet lines and link targets removed."""
     start, end = text.find(docs.README_START), text.find(docs.README_END)
     if 0 <= start < end:
-        text = text[:start] + text[end:]
-    text = re.sub(r"```.*?```", " ", text, flags=re.S)
-    text = re.sub(r"<!--.*?-->", " ", text, flags=re.S)
+        text = text[:start] + "\n" * text[start:end].count("\n") + text[end:]
+
+    def blank(m: re.Match) -> str:  # keep the line numbers
+        return "\n" * m.group(0).count("\n")
+
+    text = re.sub(r"```.*?```", blank, text, flags=re.S)
+    text = re.sub(r"<!--.*?-->", blank, text, flags=re.S)
     text = re.sub(r"`[^`\n]*`", " ", text)
     text = re.sub(r"\]\([^)]*\)", "]", text)
     text = "\n".join(ln for ln in text.splitlines() if "--8<--" not in ln)
     for allowed in ALLOWED:
         text = text.replace(allowed, " ")
-    return text
+    # a Python version ("Python 3.11", "python3.12", "install 3.11", "on 3.11 only") is no figure
+    return re.sub(r"(?i)(?:python\s?|install |on )3\.1\d\b(?!\s?(?:%|pp|ppm|ms|µs|us|s)\b)", " ", text)
 
 
-TABLE_DECIMAL = re.compile(r"[-+]?\d+\.\d+")
+TABLE_DECIMAL = re.compile(r"(?<![\w.])[-+]?\d+\.\d+(?![\w.])")  # a version such as 0.7.0 is no figure
 
 
 def typed_figures(text: str) -> list[str]:
@@ -96,7 +101,8 @@ def test_the_scan_catches_a_typed_figure(typed):
 
 def test_the_scan_lets_conventions_and_words_through():
     text = ("One engine cycle is 120/n s (80 ms at 1500 rpm) on the 4.5 L engine; the LPV-MPC cuts NOx "
-            "by about a third at a fuel cost, FQ 10-80 mg, 1200 rpm, seed 20221, Np = 5.\n")
+            "by about a third at a fuel cost, FQ 10-80 mg, 1200 rpm, seed 20221, Np = 5.\n"
+            "| pythonfmu 0.7.0 | Python 3.11 |\n")
     assert typed_figures(text) == []
 
 
