@@ -148,7 +148,7 @@ def _imitation_lines(meta: dict, title: str) -> list[str]:
     rows += [["paper", part, " / ".join(_f(v, 1) for v in acc["paper"][part])] for part in ("train", "validation")]
     lines += _table(["network", "data", "NRMSE % FQ / SOI / VGT"], rows)
     gap = meta.get("closed_loop_gap", {})
-    rows = []
+    rows, scores = [], []
     for key, label in (("without_dagger", "behaviour cloning"), ("with_dagger", "after DAgger")):
         runs = gap.get(key, {})
         score = []
@@ -159,12 +159,12 @@ def _imitation_lines(meta: dict, title: str) -> list[str]:
                          _f(g["cum_fuel_pct"], 2, True), _f(g["load_error_pp"], 2, True),
                          f"{_f(e['load_error_pct'], 2)} / {_f(n['load_error_pct'], 2)}"])
         if score:
-            rows.append([label, "score", "", "", "", _f(sum(score) / len(score), 2)])
+            scores.append(f"{label} {_f(sum(score) / len(score), 2)}")
     if rows:
-        lines += ["", "Closed loop, network against its expert (short runs of the training report; "
-                  f"score: {gap.get('score_definition', '')}):", ""]
+        lines += ["", "Closed loop, network against its expert (short runs of the training report):", ""]
         lines += _table(["network", "speed", "ΔNOx %", "Δfuel %", "Δload error pp",
-                         "load error % expert / network (score)"], rows)
+                         "load error % expert / network"], rows)
+        lines += ["", f"Score ({gap.get('score_definition', '')}): {', '.join(scores)}."]
     return lines
 
 
@@ -224,7 +224,7 @@ def render_compare(compare_dir: Path) -> dict[str, str]:
                 "nox_max_exceed_ppm", "fallbacks", "overshoot_at_fq_max_longest"]
     rows = [[str(r["speed_rpm"]), str(r["controller"]), _f(r["abs_load_error_pct"], 2), _f(r["mean_nox_ppm"], 1),
              str(int(r["nox_violations"])), _f(r["nox_max_exceed_ppm"], 1), str(int(r["fallbacks"])),
-             str(int(r["overshoot_at_fq_max_longest"]))] for _, r in df.iterrows() if c_ok(r, det_cols)]
+             str(int(r["overshoot_at_fq_max_longest"]))] for _, r in df.iterrows() if _has_columns(r, det_cols)]
     out["compare_absolute.md"] = _doc(src, _table(
         ["speed", "controller", "load error %", "mean NOx ppm", "cycles > 500 ppm", "max excess ppm",
          "fallbacks", "longest run at FQ max above T_ref"], rows))
@@ -238,7 +238,7 @@ def render_compare(compare_dir: Path) -> dict[str, str]:
     return out
 
 
-def c_ok(r: pd.Series, cols: list[str]) -> bool:
+def _has_columns(r: pd.Series, cols: list[str]) -> bool:
     """True when a results row has every column ``cols`` names (a row of an older table may not)."""
     return all(c in r.index for c in cols)
 

@@ -240,3 +240,52 @@ def test_a_benchmark_report_names_its_machine_and_load(tmp_path, monkeypatch):
     assert "demo figure: median 1.234 ms" in text  # what the script printed
     assert "| demo median (10 cycles) | 1.234 ms | <= 2 ms | met |" in text
     assert "python benchmarks/bench_demo.py --cycles 10" in text
+
+
+# ----------------------------------------------------------------------------- the plant's tables
+GIT = re.compile(r"git [0-9a-f]{7,40}(?:\+dirty)?|--md [^\n]*")
+
+
+def _same_but_provenance(got: str, committed: str) -> bool:
+    """Equal once the commit a command names (and where it was told to write) are masked: the
+    figures must agree, the code version they record moves with every commit."""
+    return GIT.sub("<git>", got) == GIT.sub("<git>", committed)
+
+
+def test_the_plant_calibration_table_is_what_the_plant_gives(tmp_path):
+    from cosim import plant_calibration
+
+    md = tmp_path / "calibration.md"
+    assert plant_calibration.main(["--md", str(md)]) == 0
+    got = docs.render_copy(md, "plant_calibration.md", "results/calibration/calibration.md")["plant_calibration.md"]
+    assert _same_but_provenance(got, (GEN / "plant_calibration.md").read_text()), \
+        "regenerate with: python -m cosim docs --run"
+    assert not _same_but_provenance(got.replace("| yes |", "| no |", 1), (GEN / "plant_calibration.md").read_text())
+
+
+@pytest.mark.slow
+def test_the_soi_sweeps_are_what_the_plant_gives(tmp_path):
+    """``python -m cosim maps`` (about a minute on two cores) against the committed sweep table."""
+    from cosim import plant_maps
+
+    assert plant_maps.main(["--out", str(tmp_path), "--no-png"]) == 0
+    got = docs.render_copy(tmp_path / "soi_sweeps.md", "soi_sweeps.md", "results/plant_maps/soi_sweeps.md")
+    assert _same_but_provenance(got["soi_sweeps.md"], (GEN / "soi_sweeps.md").read_text())
+
+
+@pytest.mark.slow
+def test_the_speed_sweep_table_is_what_the_sweep_gives(project_fmus, native_fmu, tmp_path):
+    """The full-speed-range table against a fresh constant-speed sweep and compare (a few minutes
+    in-process)."""
+    from cosim import experiments
+
+    fmu_dir = tmp_path / "fmus"
+    fmu_dir.mkdir()
+    for name, path in {**project_fmus, "ImitationMPCNative": native_fmu}.items():
+        (fmu_dir / f"{name}.fmu").symlink_to(path)
+    common = ["--executor", "inprocess", "--fmu-dir", str(fmu_dir)]
+    assert experiments.main([*common, "--out", str(tmp_path / "compare")]) == 0
+    assert experiments.main([*common, "--speeds", *map(str, docs.SWEEP_SPEEDS_RPM), "--transient-cycles", "0",
+                             "--out", str(tmp_path / "sweep")]) == 0
+    files = docs.render_speed_sweep(tmp_path / "sweep", tmp_path / "compare")
+    assert docs.differences(files, GEN, None) == []
