@@ -52,7 +52,7 @@ def production_soi_deg_atdc(fuel_mg: float, speed_rpm: float = 1500.0) -> float:
 
     At 1500 rpm: 0 up to FQ 25 mg, retarded linearly to 4 at 85 mg and above
     (light load advanced, full load retarded to hold NOx and peak pressure);
-    0.5 CAD earlier per 100 rpm below 1500 rpm (design/plant.md and the paper:
+    0.5 CAD earlier per 100 rpm below 1500 rpm (docs/plant-notes.md and the paper:
     the production calibration advances SOI at lower speed) and 0.6 CAD earlier
     per 100 rpm above (the usual advance with speed, which keeps the phasing as
     the delay in CAD grows; chosen so the 1750-2500 rpm data are matched).
@@ -109,7 +109,7 @@ def load_production_data(
 class TargetRow:
     """One calibration target: the target as stated, the band applied, model value, error.
 
-    ``target`` is the target as its source states it (design/plant.md, the CSV fit, the
+    ``target`` is the target as its source states it (docs/plant-notes.md, the CSV fit, the
     paper); ``[lo, hi]`` is the band the check applies. ``stated`` is the stated target as
     a numeric range where it is a range or a bound and differs from the band (e.g. NOx
     "170-350" checked against [130, 350]); ``None`` where the stated target is the band
@@ -228,13 +228,13 @@ class Target:
 
 
 _INF = math.inf
-#: The calibration targets (design/plant.md, the production CSV fit, the paper), 1500 rpm unless stated.
+#: The calibration targets (docs/plant-notes.md, the production CSV fit, the paper), 1500 rpm unless stated.
 TARGETS: tuple[Target, ...] = (
     # torque along the production schedule: linear fit and RMS error against the CSV
     Target("torque_slope", "torque vs FQ: slope (CSV FQ range 25-102)", "5.06 (CSV fit)", 4.6, 5.5, "N*m/mg", 5.06),
     Target("torque_intercept", "torque vs FQ: intercept", "-36.2 (CSV fit)", -50.0, -22.0, "N*m", -36.2),
     Target("torque_rms", "torque RMS error vs CSV (19 pts)", "<= 15", 0.0, 15.0, "N*m", 0.0),
-    # efficiency (design/plant.md: ~20 % at 68 N*m, 31 % at 170 N*m, 34-37 % at 370 N*m and above)
+    # efficiency (docs/plant-notes.md: ~20 % at 68 N*m, 31 % at 170 N*m, 34-37 % at 370 N*m and above)
     Target("bte_68", "BTE at 68 N*m", "~20", 17.0, 23.0, "%", 20.0),
     Target("bte_170", "BTE at 170 N*m", "~31", 28.5, 33.5, "%", 31.0),
     Target("bte_370", "BTE at 370 N*m", "34-37", 33.0, 37.5, "%", 35.5, (34.0, 37.0)),
@@ -244,7 +244,7 @@ TARGETS: tuple[Target, ...] = (
     Target("nox_rel", "NOx mean abs. rel. error vs CSV", "<= 25", 0.0, 25.0, "%", 0.0),
     Target("nox_min", "NOx min along production", "170-350", 130.0, 350.0, "ppm", 170.0, (170.0, 350.0)),
     Target("nox_max", "NOx max along production", "170-350", 170.0, 390.0, "ppm", 350.0, (170.0, 350.0)),
-    # manifold pressure (design/plant.md: ~1.05-1.3 bar at low fuel, 1.6-2.3 bar at 80 mg) and lambda
+    # manifold pressure (docs/plant-notes.md: ~1.05-1.3 bar at low fuel, 1.6-2.3 bar at 80 mg) and lambda
     Target("p_man_10", "P_man at FQ 10 mg", "105-130", 100.0, 135.0, "kPa", 115.0, (105.0, 130.0)),
     Target("p_man_20", "P_man at FQ 20 mg", "105-130", 105.0, 135.0, "kPa", 118.0, (105.0, 130.0)),
     Target("p_man_80", "P_man at FQ 80 mg", "160-230", 160.0, 230.0, "kPa", 195.0),
