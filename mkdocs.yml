@@ -46,8 +46,11 @@ nav:
   - Using the FMUs:
       - In other tools: fmus-in-other-tools.md
       - The master and scenarios: master.md
+      - Scenario files: scenarios.md
+      - Python FMUs on another machine: python-fmus.md
       - Reliability: reliability.md
   - Working on it:
       - Benchmarks: benchmarks.md
       - Reproducing everything: reproducing.md
       - Conventions and layout: conventions.md
+      - Where each shared definition lives: shared_definitions.md

@@ -1,4 +1,4 @@
-"""Exit status of hosts that load our FMUs (issue 11): aborts at process exit, counted.
+"""Exit status of hosts that load our FMUs: aborts at process exit, counted.
 
     python benchmarks/bench_exit.py [--runs 50] [--fmucheck PATH] [--baseline] [--check]
 

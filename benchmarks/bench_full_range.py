@@ -1,4 +1,4 @@
-"""The full-range LPV-MPC (issue 16): exactness against IPOPT at several speeds, the cost of
+"""The full-range LPV-MPC: exactness against IPOPT at several speeds, the cost of
 re-slicing the model when the speed moves, and the issue's targets from a compare run.
 
 1. Exactness: the fast LPV-MPC on the shipped full-range model

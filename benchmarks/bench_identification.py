@@ -7,10 +7,10 @@ model's ``matrices``. Usage::
     python benchmarks/bench_identification.py [--n 1000 2000 3000] [--m 100 200 400]
         [--trials 100] [--artifact controllers_fmu/artifacts/svm_lpv_1500rpm.npz] [--check]
 
-Target: issue 4 asks for "fast evaluation of A(p), B(p) for the controller" and
+Target: the controller needs fast evaluation of A(p), B(p), and
 states no number; ``--check`` applies the one the controller implies (derived,
 not stated): ``matrices()`` median <= 40 us, so that one evaluation per step of
-the Np = 5 horizon fits the LPV-MPC's 0.2 ms per-cycle median budget (issue 5).
+the Np = 5 horizon fits the LPV-MPC's 0.2 ms per-cycle median budget.
 It is applied to every Nystrom model timed (the controller's model form) and to
 ``--artifact``; exit status 1 when one misses it (see benchmarks/_targets.py).
 """

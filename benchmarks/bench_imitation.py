@@ -11,7 +11,7 @@ Prints median / p99 / mean [µs] of, on the same measurement sequence:
 - a pure-Python (``math``) version of the same network, to show why numpy is used.
 Uses the shipped network when it exists, else a randomly initialised one.
 
-Target (issue 6): core step median <= 20 µs, judged on the lesser of the wall-clock
+Target: core step median <= 20 µs, judged on the lesser of the wall-clock
 median and the thread-CPU median (the machine is shared; CPU time is insensitive to
 being descheduled). ``--check`` exits with status 1 when it is missed (see
 benchmarks/_targets.py).
@@ -37,7 +37,7 @@ from controllers_fmu.base import Measurement  # noqa: E402
 from controllers_fmu.imitation import ImitationController, default_weights_path, load_weights  # noqa: E402
 from cosim import imitation as im  # noqa: E402
 
-TARGET_STEP_US = 10.0  #: core step median (issue 14; was 20 in issue 6)
+TARGET_STEP_US = 10.0  #: core step median [us]
 
 
 def _stats(name: str, t_s: np.ndarray) -> None:

@@ -21,7 +21,7 @@ Prints (no assertions):
     same FMUs (constant inputs, so the plant's doStep cost is close to but
     not exactly that of the closed loop).
 
-Targets (issue 3, 2-core machine): overhead <= 50 us/cycle; >= 1000 cycles/s
+Targets (2-core machine): overhead <= 50 us/cycle; >= 1000 cycles/s
 (>= 80x real time at 1500 rpm). ``--check`` exits with status 1 when the
 median over ``--repeats`` of the overhead (a), or of the end-to-end cycles per
 second and real-time factor (b), misses its target (see benchmarks/_targets.py).
@@ -50,9 +50,9 @@ from cosim.master import FmuInstance, simulate  # noqa: E402
 from cosim.scenario import closed_loop_scenario  # noqa: E402
 
 SPEED_RPM = 1500.0
-TARGET_OVERHEAD_US = 50.0  #: master overhead per cycle (issue 3)
-TARGET_CYCLES_PER_S = 1000.0  #: closed-loop cycles per second (issue 3)
-TARGET_REAL_TIME_FACTOR = 80.0  #: x real time at 1500 rpm (issue 3)
+TARGET_OVERHEAD_US = 50.0  #: master overhead per cycle
+TARGET_CYCLES_PER_S = 1000.0  #: closed-loop cycles per second
+TARGET_REAL_TIME_FACTOR = 80.0  #: x real time at 1500 rpm
 
 
 def run(n: int, seed: int = 1, paths: dict[str, Path] | None = None) -> tuple[float, float, float]:

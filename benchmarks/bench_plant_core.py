@@ -3,7 +3,7 @@
 Usage: ``python benchmarks/bench_plant_core.py [--cycles N] [--noise] [--profile] [--check]``.
 Inputs follow a random-walk excitation over the paper's box (FQ 10-80 mg,
 SOI -2..11, VGT 70-100 %) at 1500 rpm, one engine cycle per step.
-Target (issue 2): <= 0.5 ms per cycle on the project's 2-core machine;
+Target: <= 0.5 ms per cycle on the project's 2-core machine;
 ``--check`` exits with status 1 when the wall-clock median over ``--cycles``
 (default 20000) misses it (see benchmarks/_targets.py).
 """
@@ -26,7 +26,7 @@ from _targets import Target, add_check_options, verdict  # noqa: E402
 
 from fmus.engine import EngineModel, NoiseParams, steady_state  # noqa: E402
 
-TARGET_MS = 0.5  #: per-cycle target of the core (issue 2)
+TARGET_MS = 0.5  #: per-cycle target of the core
 
 
 def inputs(n: int, seed: int = 0) -> np.ndarray:

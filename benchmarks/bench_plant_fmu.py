@@ -24,7 +24,7 @@ from cosim.build import DEFAULT_DEST, ensure_built
 from cosim.master import FmuInstance  # noqa: E402
 from cosim.signals_gen import aprbs  # noqa: E402
 
-TARGET_US = 1000.0  #: per-cycle target through FMI (issue 2: <= 1 ms)
+TARGET_US = 1000.0  #: per-cycle target through FMI (<= 1 ms)
 
 
 def main(argv: list[str] | None = None) -> int:

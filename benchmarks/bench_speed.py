@@ -1,5 +1,5 @@
 """Per-cycle compute time of every controller on the same closed-loop cycles, at the core and
-through FMI, in one run (issue 14, item 4), with the speed-ups beside the paper's.
+through FMI, in one run, with the speed-ups beside the paper's.
 
     python benchmarks/bench_speed.py [--cycles 100000] [--ipopt-cycles 2000] [--fmi-cycles N]
                                      [--check] [--json PATH]
@@ -61,7 +61,7 @@ ART = ROOT / "controllers_fmu" / "artifacts"
 HARNESS = Path(__file__).resolve().parent / "bench_speed_harness.c"
 #: The paper's speed-up of the imitative controller over the online LPV-MPC (Sec. 6, Table 4).
 PAPER_SPEEDUP = {1500.0: 50.0, 1200.0: 77.0}
-#: Targets of issue 14, item 4: (figure, limit).
+#: Targets: (figure, limit).
 TARGETS: dict[str, tuple[str, float]] = {
     "LpvMpc core median [us]": ("lpv_median", 50.0),
     "LpvMpc core p99.9 [us]": ("lpv_p999", 500.0),
@@ -334,7 +334,7 @@ def main(argv: list[str] | None = None) -> int:
                "native_fmi_median": fmi_med.get("ImitationMPCNative", math.nan),
                "ipopt_gap_max": ip["gap_max"]}
     missed = []
-    print(f"\ntargets (issue 14 item 4; load average at the end {res['load_average_end'][0]:.2f}, "
+    print(f"\ntargets (load average at the end {res['load_average_end'][0]:.2f}, "
           f"wall {time.perf_counter() - t_start:.0f} s):")
     for label, (key, limit) in TARGETS.items():
         v = figures[key]

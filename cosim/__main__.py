@@ -40,6 +40,7 @@ EXTRAS: dict[str, str] = {
     "torch": "train", "functorch": "train", "torchgen": "train", "optuna": "train", "threadpoolctl": "train",
     "casadi": "reference", "dask": "dask", "distributed": "dask",
     "pytest": "dev", "py": "dev", "ruff": "dev", "fmu_manipulation_toolbox": "dev", "libcosimpy": "dev",
+    "mkdocs": "docs", "material": "docs", "pymdownx": "docs",
 }
 
 

@@ -25,7 +25,7 @@ from .scenario import FmuRef, Scenario, SignalSpec
 from .signals_gen import SPEED_SIGNAL_INDEX, excitation_seed
 
 #: The speed trace of the full-range excitation: random holds over the benchmark maps' speed
-#: range, 1000-2500 rpm, joined by ramps (issue 16; the paper excites at 1500 rpm only).
+#: range, 1000-2500 rpm, joined by ramps (the paper excites at 1500 rpm only).
 FULL_RANGE_SPEED: dict[str, Any] = {"kind": "random_ramps", "lo": 1000.0, "hi": 2500.0, "hold_min": 20,
                                     "hold_max": 150, "ramp_min": 10, "ramp_max": 80}
 

@@ -9,7 +9,7 @@ master writes them: ``plant.<output>``, ``ctrl.<output>``, ``ref.<signal>``).
 - load (torque tracking) error [%] = Σ_k |T_k − T_ref,k| / Σ_k |T_ref,k| · 100
 - NOx violations = number of cycles with nox_ppm > 500 (the paper's limit), and
   the largest exceedance [ppm]
-- torque above the reference at the FQ bound (issue 16: a model that no longer knows which
+- torque above the reference at the FQ bound (a model that no longer knows which
   way fuel moves torque): cycles with FQ at its upper limit (within 0.01 mg) and torque more
   than 1 N·m above the reference; ``overshoot_at_fq_max_longest`` is the longest run of such
   cycles, ``overshoot_at_fq_max_cycles`` the cycles in runs longer than 3

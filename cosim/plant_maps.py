@@ -137,12 +137,12 @@ def plot_maps(rows: list[dict[str, float]], speed_rpm: float, path: Path) -> Non
 
 
 # ------------------------------------------------------------------ SOI sweeps
-#: the SOI sweeps of issue 15: FQ x speed at VGT 90 % open, SOI -20..+8 CAD aTDC in 1-CAD steps
+#: the SOI sweeps: FQ x speed at VGT 90 % open, SOI -20..+8 CAD aTDC in 1-CAD steps
 SWEEP_FUELS_MG: tuple[float, ...] = (25.0, 40.0, 55.0, 70.0)
 SWEEP_SPEEDS_RPM: tuple[float, ...] = (1200.0, 1500.0, 2000.0)
 SWEEP_VGT_PCT_OPEN = 90.0
 SWEEP_SOIS_DEG: tuple[float, ...] = tuple(float(s) for s in np.arange(-20.0, 8.1, 1.0))
-#: SOI at which the advanced side of the torque curve is read (issue 15's table)
+#: SOI at which the advanced side of the torque curve is read (the phasing table)
 SWEEP_SOI_ADVANCED_DEG = -14.0
 
 

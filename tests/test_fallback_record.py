@@ -1,4 +1,4 @@
-"""The controllers' Integer diagnostics reach the record and the compare table (issue 12 item 1):
+"""The controllers' Integer diagnostics reach the record and the compare table:
 before, the master recorded only Real outputs, so ``fallbacks`` was 0 by construction."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""What each FMU carries (issue 13): exactly the modules its spec lists, closed under imports,
+"""What each FMU carries: exactly the modules its spec lists, closed under imports,
 free of development dependencies; the same modelDescription variables as before the redesign;
 and the FMU shells import and run from source."""
 
@@ -125,7 +125,7 @@ def test_vendor_imports_renames_project_imports_only():
 
 def test_model_description_variables_unchanged_by_the_redesign(project_fmus):
     """The variables of every FMU as they were before the shared layer moved (tests/data), plus the
-    model and network parameters of issue 16, registered last so no value reference moved."""
+    full-range model and network parameters, registered last so no value reference moved."""
     want = json.loads((Path(__file__).parent / "data" / "fmu_variables.json").read_text())
     for name, path in project_fmus.items():
         md = read_model_description(str(path))

@@ -1,4 +1,4 @@
-"""One LPV-MPC for the whole speed range (issue 16): speed in the scheduling vector, the exact
+"""One LPV-MPC for the whole speed range: speed in the scheduling vector, the exact
 slice at a measured speed, the speed-scheduled ARX, the transient scenario, the FMU parameters."""
 
 from __future__ import annotations
@@ -138,7 +138,7 @@ def test_full_range_mpc_agrees_with_ipopt_at_low_and_high_speed():
 
 def test_shipped_full_range_model_meets_the_nrmse_target_on_fresh_2400_rpm_data():
     """A fresh unseen excitation at 2400 rpm (a seed no identification used), free run: no worse
-    than the 1500 rpm model on its own 1500 rpm test data plus 2 points (issue 16's target)."""
+    than the 1500 rpm model on its own 1500 rpm test data plus 2 points (the full-range target)."""
     from cosim.excitation import run_excitation
     from cosim.identify import trajectory
 

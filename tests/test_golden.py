@@ -1,4 +1,4 @@
-"""A pinned headline result (issue 12 item 6): the results table of a short comparison, all
+"""A pinned headline result: the results table of a short comparison, all
 controllers at 1500 and 1200 rpm on the shipped artifacts, against ``tests/data/golden_compare_300.csv``.
 
 Regenerate it (after a change that is meant to move the numbers, e.g. a new plant or new

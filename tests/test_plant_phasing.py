@@ -1,4 +1,4 @@
-"""Combustion phasing of the plant (issue 15): the maximum brake torque (MBT) of an SOI sweep
+"""Combustion phasing of the plant: the maximum brake torque (MBT) of an SOI sweep
 lies at CA50 6-9 CAD aTDC, as the combustion-phasing literature has it for a DI diesel (sources
 in fmus/engine/combustion.py), and torque still rises as SOI advances from 0 towards the MBT."""
 

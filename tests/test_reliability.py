@@ -1,4 +1,4 @@
-"""Reliability at CI scale (issue 8): bounded versions of ``python -m cosim reliability``.
+"""Reliability at CI scale: bounded versions of ``python -m cosim reliability``.
 
 Every project FMU is built and tested; controllers whose shipped artifacts do not
 exist yet are built from stand-in artifacts (``cosim.reliability.build_targets``). An FMU
@@ -33,7 +33,7 @@ def _built(targets, name):
 
 
 def test_a_build_that_raises_fails_loudly(monkeypatch, tmp_path):
-    """A build exception is an error of the check, never a skipped FMU (issue 12, item 5)."""
+    """A build exception is an error of the check, never a skipped FMU."""
     import cosim.reliability.standins as standins
 
     def broken(*_args, **_kwargs):

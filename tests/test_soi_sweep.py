@@ -1,4 +1,4 @@
-"""The SOI sweep of ``python -m cosim maps`` (issue 15's measurement): MBT located between grid
+"""The SOI sweep of ``python -m cosim maps`` : MBT located between grid
 points, CA50 later as SOI is retarded, the MBT reported on the edge when the sweep misses it."""
 
 from __future__ import annotations

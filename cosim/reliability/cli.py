@@ -1,4 +1,4 @@
-"""Reliability of every FMU and of the master at scale (issue 8): fuzz, soak, faults, determinism.
+"""Reliability of every FMU and of the master at scale: fuzz, soak, faults, determinism.
 
 The command line ``python -m cosim reliability <command> [options]`` (also
 ``python -m cosim.reliability``); see the package docstring and docs/reliability.md.

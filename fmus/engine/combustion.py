@@ -23,7 +23,7 @@ One call of :func:`combustion_cycle` evaluates one engine cycle of one
        f_phase = max(f_min, 1 - k_phase q(|CA50 - CA50_opt|)),
        q(d) = d^2 for d <= w,  w (2 d - w) beyond   (w = ca50_quad_halfwidth_deg).
 
-   Phasing (issue 15): a direct-injection diesel gives its maximum brake torque (MBT) with
+   Phasing: a direct-injection diesel gives its maximum brake torque (MBT) with
    CA50 about 6-9 CAD aTDC. The optimum lies after TDC because wall heat transfer (larger
    with the burn near TDC) and friction (rising with peak pressure) both delay it from TDC
    (Beccari, Beccari & Pipitone 2010, "An analytical approach for the evaluation of the
@@ -59,7 +59,7 @@ One call of :func:`combustion_cycle` evaluates one engine cycle of one
 7. Friction: Chen & Flynn (1965) FMEP = A + B p_max + C S_p + D S_p^2.
 
    FMEP is about 2.2-2.4 bar at 1500 rpm, above the 1.2-1.6 bar of the literature, and it
-   is not split further (issue 15): the production data fix only the total loss
+   is not split further: the production data fix only the total loss
    IMEP_g - BMEP, and with this eta_ig that total is 2.2-2.4 bar at 1500 rpm, because the
    plant's gross indicated efficiency rises towards light load (45-48 % at 10-40 mg against
    39-40 % at 80-102 mg, through gamma(lambda)). With the total at 1.6 bar (FMEP 1.4 plus

@@ -20,7 +20,7 @@ Sources named in the fields:
 * [FIT] fitted in cosim/plant_calibration.py against [CSV] and the targets of
   docs/plant-notes.md (see that script's table for how close the fit comes).
 * [PHASE] combustion phasing: the brake optimum (maximum brake torque, MBT) of a DI diesel
-  lies at CA50 about 6-9 CAD aTDC (issue 15, docs/plant-notes.md "~8"). It lies after TDC because
+  lies at CA50 about 6-9 CAD aTDC (docs/plant-notes.md "~8"). It lies after TDC because
   wall heat transfer and friction both delay the optimum of the combustion phase from TDC
   (Beccari, Beccari & Pipitone 2010, "An analytical approach for the evaluation of the optimal
   combustion phase in spark ignition engines", ASME J. Eng. Gas Turbines Power 132(3) 032802;
