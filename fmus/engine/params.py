@@ -30,7 +30,7 @@ Sources named in the fields:
   picture (best torque with half the charge burned shortly after TDC, about 10 CAD for SI, and an
   optimum injection timing of DI diesels that places the burn centre a few CAD after TDC).
   No diesel-specific measured value was found in the searched literature; the 6-9 CAD band is
-  the issue's, checked by tests/test_plant_phasing.py.
+  this project's target, checked by tests/test_engine_combustion.py.
 * [ASSUMED] a typical value for an engine of this class, not measured.
 """
 
