@@ -202,8 +202,13 @@ def _cmp_row(r: pd.Series, with_paper: bool) -> list[str]:
 
 
 def _results_table(path: Path) -> pd.DataFrame:
+    """A compare's results table with a ``label`` column: the speed [rpm] of a constant-speed case
+    as text, the scenario's name otherwise (the transient case has no single speed)."""
     df = pd.read_csv(path)
-    df["speed_rpm"] = df["speed_rpm"].astype(str)
+    speed = df["speed_rpm"]
+    names = df["scenario"] if "scenario" in df else speed.astype(str)
+    df["label"] = [str(int(s)) if pd.notna(s) and str(s).replace(".", "", 1).isdigit() else str(n)
+                   for s, n in zip(speed, names, strict=True)]
     return df
 
 
@@ -213,22 +218,22 @@ def render_compare(compare_dir: Path) -> dict[str, str]:
     src = "results/compare/results_table.csv (python -m cosim compare)"
     cols = ["controller", "NOx % (paper)", "FQ % (paper)", "load error pp (paper)"]
     lines: list[str] = []
-    for speed in dict.fromkeys(df["speed_rpm"]):
+    for speed in dict.fromkeys(df["label"]):
         if speed == "transient":
             continue
-        sel = df[df.speed_rpm == speed]
+        sel = df[df.label == speed]
         lines += [f"**{speed} rpm**, {int(sel['cycles'].iloc[0])} cycles per run", "",
                   *_table(cols, [_cmp_row(r, True) for _, r in sel.iterrows()]), ""]
     out = {"compare_results.md": _doc(src, lines)}
-    det_cols = ["speed_rpm", "controller", "abs_load_error_pct", "mean_nox_ppm", "nox_violations",
+    det_cols = ["label", "controller", "abs_load_error_pct", "mean_nox_ppm", "nox_violations",
                 "nox_max_exceed_ppm", "fallbacks", "overshoot_at_fq_max_longest"]
-    rows = [[str(r["speed_rpm"]), str(r["controller"]), _f(r["abs_load_error_pct"], 2), _f(r["mean_nox_ppm"], 1),
+    rows = [[str(r["label"]), str(r["controller"]), _f(r["abs_load_error_pct"], 2), _f(r["mean_nox_ppm"], 1),
              str(int(r["nox_violations"])), _f(r["nox_max_exceed_ppm"], 1), str(int(r["fallbacks"])),
              str(int(r["overshoot_at_fq_max_longest"]))] for _, r in df.iterrows() if _has_columns(r, det_cols)]
     out["compare_absolute.md"] = _doc(src, _table(
         ["speed", "controller", "load error %", "mean NOx ppm", "cycles > 500 ppm", "max excess ppm",
          "fallbacks", "longest run at FQ max above T_ref"], rows))
-    trans = df[df.speed_rpm == "transient"]
+    trans = df[df.label == "transient"]
     if len(trans):
         rows = [_cmp_row(r, False) + [str(int(r["overshoot_at_fq_max_longest"]))] for _, r in trans.iterrows()]
         out["compare_transient.md"] = _doc(src, [
@@ -248,7 +253,7 @@ def readme_table(df: pd.DataFrame) -> list[str]:
     rows = []
     for speed in ("1500", "1200"):
         for label in README_ROWS:
-            sel = df[(df.speed_rpm == speed) & (df.controller == label)]
+            sel = df[(df.label == speed) & (df.controller == label)]
             if len(sel):
                 rows.append([f"{speed} rpm", *_cmp_row(sel.iloc[0], True)])
     return _table(["speed", "controller", "NOx % (paper)", "fuel % (paper)", "load error pp (paper)"], rows)
@@ -260,7 +265,7 @@ def render_speed_sweep(sweep_dir: Path, compare_dir: Path | None = None) -> dict
     df = _results_table(sweep_dir / "results_table.csv")
     if compare_dir is not None and (compare_dir / "results_table.csv").exists():
         cmp_ = _results_table(compare_dir / "results_table.csv")
-        df = pd.concat([cmp_[cmp_.speed_rpm == "transient"], df])
+        df = pd.concat([cmp_[cmp_.label == "transient"], df])
     labels = ("LPV-MPC", "LPV-MPC (full range)", "Imitative LPV-MPC (full range)")
 
     def cell(sel: pd.DataFrame) -> str:
@@ -270,18 +275,18 @@ def render_speed_sweep(sweep_dir: Path, compare_dir: Path | None = None) -> dict
         return (f"{_f(r['NOx_pct'], 1, True)} / {_f(r['FQ_pct'], 1, True)} / {_f(r['load_error_pct'], 2, True)}, "
                 f"{int(r['overshoot_at_fq_max_longest'])}")
 
-    rows = [[s if s == "transient" else f"{s} rpm", *(cell(df[(df.speed_rpm == s) & (df.controller == c)])
+    rows = [[s if s == "transient" else f"{s} rpm", *(cell(df[(df.label == s) & (df.controller == c)])
                                                       for c in labels)]
-            for s in dict.fromkeys(df["speed_rpm"])]
+            for s in dict.fromkeys(df["label"])]
     lines = ["Each cell: NOx % / FQ % / load error pp relative to BM, then the longest run of cycles with the "
              "torque more than 1 N·m above the reference while FQ sits at its upper bound.", "",
              *_table(["", "LPV-MPC, 1500 rpm model", "LPV-MPC, full range", "imitation of the full-range LPV-MPC"],
                      rows)]
     viol = df[df.controller.isin(["BM", *labels])]
     rows = [[s if s == "transient" else f"{s} rpm",
-             *(str(int(viol[(viol.speed_rpm == s) & (viol.controller == c)]["nox_violations"].iloc[0]))
-               if len(viol[(viol.speed_rpm == s) & (viol.controller == c)]) else "-" for c in ["BM", *labels])]
-            for s in dict.fromkeys(viol["speed_rpm"])]
+             *(str(int(viol[(viol.label == s) & (viol.controller == c)]["nox_violations"].iloc[0]))
+               if len(viol[(viol.label == s) & (viol.controller == c)]) else "-" for c in ["BM", *labels])]
+            for s in dict.fromkeys(viol["label"])]
     lines += ["", "Cycles above 500 ppm NOx:", "", *_table(["", "BM", *labels], rows)]
     return {"speed_sweep.md": _doc("results/speed_sweep/results_table.csv (python -m cosim compare --speeds "
                                    + " ".join(map(str, SWEEP_SPEEDS_RPM)) + " --transient-cycles 0 --out "
