@@ -1,6 +1,6 @@
 """LinearMPC.fmu: the linear MPC on the ARX model (paper Sec. 5, eq. 18), a thin shell over
 ``controllers_fmu.mpc``; the model artifact ``arx_1500rpm.npz/.json`` lies in the FMU's
-resources. Parameters and diagnostics: see ``controllers_fmu/mpc_shell.py``."""
+resources. Parameters and diagnostics: see ``controllers_fmu/mpc/fmu_shell.py``."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from typing import Any
 
 from controllers_fmu.lpv import ArxModel
 from controllers_fmu.mpc.controller import LinearMpc
+from controllers_fmu.mpc.fmu_shell import initialize_mpc, setup_mpc
 from fmu_common.fmishell import ControllerShell
-from fmu_common.mpc_shell import initialize_mpc, setup_mpc
 
 
 class LinearMPC(ControllerShell):

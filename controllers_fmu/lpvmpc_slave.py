@@ -1,7 +1,7 @@
 """LpvMPC.fmu: the LPV-MPC on the SVM-LPV model (paper Sec. 5), a thin shell over
 ``controllers_fmu.mpc``; the model artifact ``svm_lpv_1500rpm.npz/.json`` lies in the FMU's
 resources, beside the full-range model ``svm_lpv_full_range`` (speed in the scheduling vector),
-chosen by the string parameter ``model``. Parameters and diagnostics: see ``fmu_common/mpc_shell.py``."""
+chosen by the string parameter ``model``. Parameters and diagnostics: see ``controllers_fmu/mpc/fmu_shell.py``."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ from typing import Any
 
 from controllers_fmu.lpv import SvmLpvModel
 from controllers_fmu.mpc.controller import LpvMpc
+from controllers_fmu.mpc.fmu_shell import initialize_mpc, setup_mpc
 from fmu_common.fmishell import ControllerShell
-from fmu_common.mpc_shell import initialize_mpc, setup_mpc
 
 
 class LpvMPC(ControllerShell):

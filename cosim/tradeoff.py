@@ -63,7 +63,7 @@ import numpy as np
 import pandas as pd
 
 from controllers_fmu.benchmark import BenchmarkMaps
-from fmu_common.mpc_parameters import MPC_PARAMETERS
+from controllers_fmu.mpc.fmu_parameters import MPC_PARAMETERS
 
 from .benchmark_calibration import CalibrationSettings, ProductionNox, calibrate
 from .build import DEFAULT_DEST, REPO, SPECS, build_fmu, ensure_built

@@ -2,7 +2,6 @@
 
 - ``signals.py``: the one signal and constraint table (cores may read it: plain data);
 - ``fmishell.py``: the FMI shell every Python FMU is built on, and the controller shell;
-- ``mpc_shell.py``, ``mpc_parameters.py``: the shell and FMU parameters of the two MPC FMUs;
 - ``scenariosignals_slave.py``: the signal player of exported SSPs;
 - ``python_runtime.py``: how an FMU records, and its loader asks for, the Python it runs in;
 - ``native/``: ``fmu_loader.c`` (the native binary of every Python-backed FMU: finds its

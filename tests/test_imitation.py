@@ -247,7 +247,7 @@ def test_shipped_network_matches_current_expert() -> None:
     assert ex["class"] == "LpvMpc"
     now = im.expert_description(im.make_expert("lpv-mpc"), im.DEFAULT_SVM_LPV)
     assert ex["model_sha256"] == now["model_sha256"], "SVM-LPV artifact changed since training"
-    drop = {"source"}
+    drop = {"source", "fallback"}  # "fallback" (one allowed value, "hold") was removed from MpcConfig
     assert {k: v for k, v in ex["config"].items() if k not in drop} == {
         k: v for k, v in now["config"].items() if k not in drop
     }, "LPV-MPC configuration changed since training"

@@ -21,6 +21,9 @@ STATUS_MAX_ITER = 1  #: scheduling iteration cap reached; last (feasible, in-box
 STATUS_PARTIAL = 2  #: a later QP of the iteration failed; last good iterate of this cycle applied
 STATUS_HOLD = 3  #: no usable solution this cycle (solver raised/failed/garbage); previous move held, clipped
 STATUS_MODEL_FAIL = 4  #: model evaluation failed or was non-finite; previous move held, clipped
+#: set by the FMU shell (``fmu_common.fmishell.ControllerShell``), not by the core: the core returned a
+#: non-finite command; the previous command is held
+STATUS_SHELL_NON_FINITE = 9
 
 STATUS_DOC: dict[int, str] = {
     STATUS_OK: "ok: converged (KKT point of the NLP: vanishing QP step, or a Newton step on an unchanged "
@@ -30,6 +33,7 @@ STATUS_DOC: dict[int, str] = {
     STATUS_PARTIAL: "QP or model failure after the first QP: last good iterate of this cycle applied",
     STATUS_HOLD: "solver failure on the first QP: previous move (last feasible plan) held, clipped to the box",
     STATUS_MODEL_FAIL: "model evaluation failed or non-finite: previous move held, clipped to the box",
+    STATUS_SHELL_NON_FINITE: "set by the FMU shell: the core returned a non-finite command; previous command held",
 }
 
 
@@ -140,9 +144,6 @@ class MpcConfig:
     #: Step bound of a Gauss-Newton iteration as a fraction of each input's box span [-] (trust region
     #: that keeps the linearisation valid; 1 = no bound). Chosen.
     gn_step_frac: float = 1.0
-    #: Fallback when no usable solution exists this cycle: "hold" (previous move, clipped to the box).
-    #: With Nc = 1 the last feasible plan is exactly the previous move held.
-    fallback: str = "hold"
     #: Offset-free option: estimate a constant state disturbance d = x_meas(k) - f(x_meas(k-1), u(k-1))
     #: (one-step prediction error, low-pass filtered) and add it to every predicted step, per state
     #: (torque_Nm, p_man_kPa, nox_ppm). Default on for torque and NOx (the measured outputs y of the
@@ -185,8 +186,6 @@ class MpcConfig:
             raise ValueError("tolerances must be > 0")
         if not 0 < self.gn_step_frac <= 1:
             raise ValueError("gn_step_frac in (0, 1]")
-        if self.fallback != "hold":
-            raise ValueError("fallback must be 'hold'")
         if not 0 < self.bias_gain <= 1:
             raise ValueError("bias_gain in (0, 1]")
 

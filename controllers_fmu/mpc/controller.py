@@ -4,7 +4,8 @@ Per engine cycle, :meth:`LpvMpc.step` solves the OCP of eq. (19)-(21) (see
 :class:`.config.MpcConfig` for the exact cost and constraints):
 
 * LPV-MPC: the scheduling p is built from FQ and SOI of the move, which is
-  the decision itself, so the exact problem is a small NLP. Two methods:
+  the decision itself, so the exact problem is a small NLP. Three methods
+  (``MpcConfig.scheduling_method``):
 
   - ``"frozen"``: fix p at the previous iterate (first iterate: the previous
     move u(k-1), the warm start), solve the condensed QP (exact for frozen
@@ -16,6 +17,10 @@ Per engine cycle, :meth:`LpvMpc.step` solves the OCP of eq. (19)-(21) (see
     iterate including dA/du, dB/du, dc/du through p (analytic for the kernel
     form). The cost is a sum of squares of predicted outputs, so this is a
     Gauss-Newton SQP; at convergence it satisfies the NLP's KKT conditions.
+  - ``"newton"`` (the default): as ``"gauss_newton"`` plus the exact
+    second-order term of the Lagrangian Hessian (the curvature of the
+    prediction in u, by a second-order adjoint), when it keeps the QP
+    Hessian positive definite: quadratic convergence near the optimum.
 
 * Linear MPC: same problem, constant matrices; H is constant, one QP per cycle.
 
@@ -121,6 +126,24 @@ class _Run:
         self.iters = 0  #: QPs solved
         self.dh: list[float] | None = None  #: last fresh second-order Hessian term
         self.nox_active = False  #: upper NOx rows or slack active in the last QP
+
+
+class _Loop:
+    """Bookkeeping of one run's iteration (see the module doc, "Convergence test")."""
+
+    __slots__ = ("best_pt", "best_merit", "best_s", "n_back", "soc_done", "base", "dn_prev", "sig_prev",
+                 "lam_rows")
+
+    def __init__(self) -> None:
+        self.best_pt: list[float] | None = None  #: best accepted iterate (lowest true cost)
+        self.best_merit = math.inf  #: its true cost
+        self.best_s = 0.0  #: its slack
+        self.n_back = 0  #: merit rejections so far
+        self.soc_done = False  #: a second-order correction was tried since the last accepted iterate
+        self.base: tuple[Any, ...] | None = None  #: QP data of the last solved QP (for the correction)
+        self.dn_prev = 0.0  #: normalised size of the previous QP step, 0 when it was no plain Newton step
+        self.sig_prev: int | None = None  #: active set of the previous QP of this run
+        self.lam_rows: list[float] | None = None  #: NOx-row multipliers of the last QP
 
 
 class LpvMpc:
@@ -391,43 +414,31 @@ class LpvMpc:
     def _run(self, x0l: list[float], tref: float, upl: list[float], start: list[float], first: bool,
              tm: list[int]) -> _Run:
         """One SQP (or frozen-scheduling) run from ``start``; ``first``: the cycle's first run (it
-        updates the bias estimate and may use the lagged Hessian term)."""
+        updates the bias estimate and may use the lagged Hessian term).
+
+        Per iterate: evaluate the model at u_j (:meth:`_evaluate`), linearise, reject a step that
+        raised the true cost (:meth:`_reject_step`), add the Newton term (:meth:`_newton_qp`),
+        solve the QP, then test convergence (:meth:`_converged`)."""
         cfg = self.cfg
-        n = cfg.horizon
         method = self._method
         newton = method == "newton"
         sqp_like = newton or method == "gauss_newton"
         sqp = self._sqp
         run = _Run()
         status = STATUS_OK
-        lam_rows: list[float] | None = None
+        lp = _Loop()
         ujl = list(start)
         dl = self.d.tolist()
-        # convergence bookkeeping (see the module doc, "Convergence test")
-        dn_prev = 0.0  # normalised size of the previous QP step, 0 when it was no plain Newton step
-        sig_prev: int | None = None  # active set of the previous QP of this run
-        best_pt: list[float] | None = None
-        best_merit = math.inf
-        best_s = 0.0
-        n_back = 0
-        soc_done = False
-        base: tuple[Any, ...] | None = None
         for it in range(cfg.max_iterations):
-            ta = time.perf_counter_ns()
             # first iterate of a cycle: the last computed second-order term stands in for the fresh one
             # (a settled cycle then needs no second derivatives at all); later iterates compute it
             fresh = newton and (it > 0 or not first or self._dh_lag is None)
-            gl = hs = None
-            try:
-                vl, gl, hs = self.evaluator.eval_lists(x0l, ujl, sqp_like, fresh)
-                ok = math.isfinite(sum(vl)) and (gl is None or math.isfinite(sum(gl)))
-            except Exception:  # noqa: BLE001 - model failure -> fallback
-                ok = False
+            ev = self._evaluate(x0l, ujl, sqp_like, fresh, tm)
             tb = time.perf_counter_ns()
-            tm[0] += tb - ta
-            if not ok:
+            if ev is None:
                 status = STATUS_MODEL_FAIL if run.z is None else STATUS_PARTIAL
                 break
+            vl, gl, hs = ev
             if first and it == 0:
                 self._update_bias(x0l, vl, ujl)
                 dl = self.d.tolist()
@@ -437,50 +448,19 @@ class LpvMpc:
             xs, ds, h, f3, const, rows, an, mj, sj, _used = sqp.linearise(vl, gl, x0l, ujl, dl, tref, upl, corr,
                                                                           want_ds)
             if sqp_like:
-                # globalisation: xs is the exact rollout at u_j, so its merit is free here. A step that
-                # raised the merit gets one second-order correction (the QP at the last accepted point
-                # re-solved with its NOx rows shifted by the linearisation error seen at the trial
-                # point), then is halved back towards the best point (at most 4 times a run)
-                if best_pt is not None and mj > best_merit + 1e-10 * (1.0 + abs(best_merit)) and n_back < 4:
-                    n_back += 1
-                    run.z = best_pt + [best_s]  # if the cap ends the loop here, apply the best point
-                    run.cost = best_merit
-                    dn_prev = 0.0  # the next step does not follow a Newton step: no contraction estimate
-                    sig_prev = None  # nor a predicted-error exit
-                    u_soc = None
-                    if not soc_done and base is not None:
-                        soc_done = True
-                        tc = time.perf_counter_ns()
-                        tm[1] += tc - tb
-                        u_soc = self._second_order_correction(base, xs, ujl)
-                        tb = time.perf_counter_ns()
-                        tm[2] += tb - tc
-                        run.iters += 1
-                    if u_soc is not None:
-                        ujl = u_soc
-                    else:
-                        ujl = [b + 0.5 * (u - b) for b, u in zip(best_pt, ujl, strict=True)]
-                    tm[1] += time.perf_counter_ns() - tb
+                u_next = self._reject_step(lp, run, ujl, xs, mj, sj, tb, tm)
+                if u_next is not None:
+                    ujl = u_next
                     continue
-                best_pt, best_merit, best_s = ujl, mj, sj
-                soc_done = False
             lo = hi = None
             if gl is not None and cfg.gn_step_frac < 1.0:
                 lo = [max(b, u - cfg.gn_step_frac * s) for b, u, s in zip(sqp.lo, ujl, self._span_l, strict=True)]
                 hi = [min(b, u + cfg.gn_step_frac * s) for b, u, s in zip(sqp.hi, ujl, self._span_l, strict=True)]
             exact_h = False  # this QP has the exact (fresh, positive definite) Newton Hessian
             if want_ds and ds is not None and hs is not None and gl is not None:
-                mu = fastpath.mu_weights(xs, tref, sqp.wt2, sqp.wn2, lam_rows, n)
-                om, t = fastpath.newton_terms(vl, gl, xs, ds, ujl, mu)
-                hk = hs(om)
-                dh = [hk[3 * k + q] + t[3 * k + q] + t[3 * q + k] for k in range(3) for q in range(3)]
-                if math.isfinite(sum(dh)):
-                    run.dh = dh
-                    # the same QP with the second-order term (if H + dh is positive definite)
-                    h, f3, const, exact_h = fastpath.add_hessian_term(h, f3, const, dh, ujl)
-                # else: not finite; keep the Gauss-Newton Hessian this iteration
+                h, f3, const, exact_h = self._newton_qp(run, lp, vl, gl, hs, xs, ds, ujl, tref, h, f3, const)
             qp = sqp.qp(h, f3, const, rows, an, lo, hi)
-            base = (h, f3, const, rows, an, lo, hi)
+            lp.base = (h, f3, const, rows, an, lo, hi)
             tc = time.perf_counter_ns()
             tm[1] += tc - tb
             z, fval, lam = self._solve_qp(qp)
@@ -492,42 +472,108 @@ class LpvMpc:
             run.z, run.cost = z, fval
             du = [z[0] - ujl[0], z[1] - ujl[1], z[2] - ujl[2]]
             run.plan = (vl, gl, x0l, ujl, dl, du)  # predicted_plan recomputes D_i from these
-            lam_rows = None if lam is None else lam[4:]
-            if method == "linear":
+            lp.lam_rows = None if lam is None else lam[4:]
+            if method == "linear" or self._converged(lp, du, lam, exact_h, newton):
                 break
-            tl = self._tol_sched_l
-            if abs(du[0]) <= tl[0] and abs(du[1]) <= tl[1] and abs(du[2]) <= tl[2]:
-                break  # the QP at u_j returned u_j: its KKT conditions are the NLP's
-            sig = None
-            if lam is not None:
-                # the QP's active set (box bounds, slack, NOx rows) as a bit mask
-                sig = 0
-                for i, v in enumerate(lam):
-                    if v != 0.0:
-                        sig |= (2 if v > 0.0 else 1) << (2 * i)
-            if newton:
-                # quadratic convergence: after a Newton step of (normalised) size dn the error left is
-                # ~ C dn^2. C is estimated from successive steps (carried across cycles), and both the
-                # estimate and the early exit need the QP's active set unchanged from the previous QP:
-                # a step that ran into a bound (or off one, or changed the NOx rows) is no Newton step
-                # of one smooth problem, and its length says nothing about the error left
-                sp = self._span_sched_l
-                dn = max(abs(du[0]) / sp[0], abs(du[1]) / sp[1], abs(du[2]) / sp[2])
-                same = exact_h and sig is not None and sig == sig_prev
-                if same and dn_prev > 0.0:
-                    c_obs = dn / (dn_prev * dn_prev)
-                    self._c_newton = c_obs if self._c_newton is None else max(c_obs, 0.8 * self._c_newton)
-                if same and self._c_newton is not None and self._c_newton * dn * dn <= 0.5 * cfg.tol_u_frac:
-                    break
-                dn_prev = dn if exact_h else 0.0
-            sig_prev = sig
             ujl = [u + cfg.frozen_relaxation * s for u, s in zip(ujl, du, strict=True)] if method == "frozen" else z[:3]
         else:
             status = STATUS_MAX_ITER
         run.status = status
-        if run.z is not None and lam_rows is not None:
-            run.nox_active = run.z[3] > 1e-9 or max(lam_rows[n:]) > 0.0  # daqp: > 0 upper bound active
+        if run.z is not None and lp.lam_rows is not None:
+            # daqp: > 0 upper bound active
+            run.nox_active = run.z[3] > 1e-9 or max(lp.lam_rows[cfg.horizon:]) > 0.0
         return run
+
+    def _evaluate(self, x0l: list[float], ujl: list[float], grad: bool, fresh: bool, tm: list[int]
+                  ) -> tuple[list[float], list[float] | None, Any] | None:
+        """The model (and its derivatives) at u_j; None when it raised or is not finite."""
+        ta = time.perf_counter_ns()
+        out = None
+        try:
+            vl, gl, hs = self.evaluator.eval_lists(x0l, ujl, grad, fresh)
+            if math.isfinite(sum(vl)) and (gl is None or math.isfinite(sum(gl))):
+                out = (vl, gl, hs)
+        except Exception:  # noqa: BLE001 - model failure -> fallback
+            out = None
+        tm[0] += time.perf_counter_ns() - ta
+        return out
+
+    def _reject_step(self, lp: _Loop, run: _Run, ujl: list[float], xs: list[list[float]], mj: float, sj: float,
+                     tb: int, tm: list[int]) -> list[float] | None:
+        """Globalisation of the SQP: xs is the exact rollout at u_j, so its merit (the true cost) is
+        free here. A step that raised it gets one second-order correction (the QP at the last accepted
+        point re-solved with its NOx rows shifted by the linearisation error seen at the trial point),
+        then is halved back towards the best point (at most 4 times a run). Returns the next trial
+        point, or None when u_j is accepted (then it becomes the best point)."""
+        if lp.best_pt is not None and mj > lp.best_merit + 1e-10 * (1.0 + abs(lp.best_merit)) and lp.n_back < 4:
+            lp.n_back += 1
+            run.z = lp.best_pt + [lp.best_s]  # if the cap ends the loop here, apply the best point
+            run.cost = lp.best_merit
+            lp.dn_prev = 0.0  # the next step does not follow a Newton step: no contraction estimate
+            lp.sig_prev = None  # nor a predicted-error exit
+            u_soc = None
+            if not lp.soc_done and lp.base is not None:
+                lp.soc_done = True
+                tc = time.perf_counter_ns()
+                tm[1] += tc - tb
+                u_soc = self._second_order_correction(lp.base, xs, ujl)
+                tb = time.perf_counter_ns()
+                tm[2] += tb - tc
+                run.iters += 1
+            if u_soc is None:
+                u_soc = [b + 0.5 * (u - b) for b, u in zip(lp.best_pt, ujl, strict=True)]
+            tm[1] += time.perf_counter_ns() - tb
+            return u_soc
+        lp.best_pt, lp.best_merit, lp.best_s = ujl, mj, sj
+        lp.soc_done = False
+        return None
+
+    def _newton_qp(self, run: _Run, lp: _Loop, vl: list[float], gl: list[float], hs: Any, xs: list[list[float]],
+                   ds: list[list[float]], ujl: list[float], tref: float, h: list[float], f3: list[float],
+                   const: float) -> tuple[list[float], list[float], float, bool]:
+        """The QP (h, f3, const) with the fresh second-order term of the Lagrangian Hessian at u_j added
+        (when finite and H + term is positive definite; else the Gauss-Newton QP comes back), and
+        whether it was added. The term is kept in ``run.dh`` for the next cycle's first iterate."""
+        sqp = self._sqp
+        mu = fastpath.mu_weights(xs, tref, sqp.wt2, sqp.wn2, lp.lam_rows, self.cfg.horizon)
+        om, t = fastpath.newton_terms(vl, gl, xs, ds, ujl, mu)
+        hk = hs(om)
+        dh = [hk[3 * k + q] + t[3 * k + q] + t[3 * q + k] for k in range(3) for q in range(3)]
+        if not math.isfinite(sum(dh)):
+            return h, f3, const, False  # keep the Gauss-Newton Hessian this iteration
+        run.dh = dh
+        return fastpath.add_hessian_term(h, f3, const, dh, ujl)
+
+    def _converged(self, lp: _Loop, du: list[float], lam: list[float] | None, exact_h: bool, newton: bool) -> bool:
+        """Convergence test after the QP at u_j returned the step du (see the module doc)."""
+        tl = self._tol_sched_l
+        if abs(du[0]) <= tl[0] and abs(du[1]) <= tl[1] and abs(du[2]) <= tl[2]:
+            return True  # the QP at u_j returned u_j: its KKT conditions are the NLP's
+        sig = None
+        if lam is not None:
+            # the QP's active set (box bounds, slack, NOx rows) as a bit mask
+            sig = 0
+            for i, v in enumerate(lam):
+                if v != 0.0:
+                    sig |= (2 if v > 0.0 else 1) << (2 * i)
+        done = False
+        if newton:
+            # quadratic convergence: after a Newton step of (normalised) size dn the error left is
+            # ~ C dn^2. C is estimated from successive steps (carried across cycles), and both the
+            # estimate and the early exit need the QP's active set unchanged from the previous QP:
+            # a step that ran into a bound (or off one, or changed the NOx rows) is no Newton step
+            # of one smooth problem, and its length says nothing about the error left
+            sp = self._span_sched_l
+            dn = max(abs(du[0]) / sp[0], abs(du[1]) / sp[1], abs(du[2]) / sp[2])
+            same = exact_h and sig is not None and sig == lp.sig_prev
+            if same and lp.dn_prev > 0.0:
+                c_obs = dn / (lp.dn_prev * lp.dn_prev)
+                self._c_newton = c_obs if self._c_newton is None else max(c_obs, 0.8 * self._c_newton)
+            if same and self._c_newton is not None and self._c_newton * dn * dn <= 0.5 * self.cfg.tol_u_frac:
+                done = True
+            lp.dn_prev = dn if exact_h else 0.0
+        lp.sig_prev = sig
+        return done
 
     def predicted_plan(self) -> np.ndarray | None:
         """Predicted x(k+1..k+Np) (Np, 3) of the last applied move (first-order about the last iterate)."""

@@ -164,68 +164,6 @@ def rollout(v: np.ndarray, x0: np.ndarray, u: np.ndarray, horizon: int, d: np.nd
     return xs
 
 
-def affine_frozen(v: np.ndarray, x0: np.ndarray, horizon: int, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Exact affine prediction for frozen (A, B, c): x(k+i) = a_i + M_i u, i = 1..Np.
-
-    Recursion P_i = A P_{i-1} + [B | c + d], P_0 = [0 | x0], P_i = [M_i | a_i].
-    Returns (a (Np, 3), M (Np, 3, 3)).
-    """
-    a_m, b_m, c_v = split(v)
-    e = np.empty((3, 4))
-    e[:, :3] = b_m
-    e[:, 3] = c_v + d
-    p = np.zeros((3, 4))
-    p[:, 3] = x0
-    out = np.empty((horizon, 3, 4))
-    for i in range(horizon):
-        p = a_m @ p + e
-        out[i] = p
-    return out[:, :, 3], out[:, :, :3]
-
-
-def affine_newton(
-    v: np.ndarray, g: np.ndarray, hs: np.ndarray, x0: np.ndarray, u0: np.ndarray, horizon: int, d: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """First- and second-order prediction about u0 including the dependence of A, B, c on u (through p).
-
-    x_i = A(u) x_{i-1} + B(u) u + c(u) + d,
-    D_i = dx_i/du = A D_{i-1} + B + [dA/du_k x_{i-1} + dB/du_k u + dc/du_k]_k,
-    x(k+i) ~= x_i(u0) + D_i (u - u0) = a_i + M_i u with a_i = x_i - D_i u0; and the second
-    derivatives S_i = d2 x_i / du2 (Np, 3, 3, 3) [r, k, l]:
-
-    S_i[:, k, l] = A_kl x_{i-1} + A_k D_{i-1}[:, l] + A_l D_{i-1}[:, k] + A S_{i-1}[:, k, l]
-                   + B_kl u + B_k e_l + B_l e_k + c_kl
-    (subscripts: derivatives with respect to u_k, u_l; e_k unit vector).
-    """
-    a_m, b_m, c_v = split(v)
-    ga = g[:9].reshape(3, 3, 3).transpose(0, 2, 1)  # [r, k, c] = dA[r, c]/du_k
-    gb = g[9:18].reshape(3, 3, 3).transpose(0, 2, 1)
-    gc = g[18:21]  # [r, k]
-    ha = hs[:9].reshape(3, 3, 3, 3).transpose(0, 2, 3, 1)  # [r, k, l, c]
-    hb = hs[9:18].reshape(3, 3, 3, 3).transpose(0, 2, 3, 1)
-    hc = hs[18:21]  # [r, k, l]
-    const_k = gb @ u0 + gc  # [r, k]
-    # B_k e_l + B_l e_k: gb[r, k, l] + gb[r, l, k]
-    const_kl = hb @ u0 + hc + gb + gb.transpose(0, 2, 1)
-    w = b_m @ u0 + c_v + d
-    x = x0
-    dmat = np.zeros((3, 3))
-    smat = np.zeros((3, 3, 3))
-    xs = np.empty((horizon, 3))
-    ms = np.empty((horizon, 3, 3))
-    ss = np.empty((horizon, 3, 3, 3))
-    for i in range(horizon):
-        ad = ga @ dmat  # [r, k, l] = sum_c dA[r,c]/du_k D[c, l]
-        smat = ha @ x + ad + ad.transpose(0, 2, 1) + np.tensordot(a_m, smat, axes=(1, 0)) + const_kl
-        dmat = a_m @ dmat + b_m + ga @ x + const_k
-        x = a_m @ x + w
-        xs[i] = x
-        ms[i] = dmat
-        ss[i] = smat
-    aff = xs - ms @ u0
-    return aff, ms, ss
-
-
 #: kron(A, I3) in row-major vec form as a linear map of vec(A): KRON_A_I3 @ vec(A) = vec(kron(A, I3)).
 _KRON_A_I3 = np.zeros((81, 9))
 for _r in range(3):

@@ -92,7 +92,7 @@ def command_line(parser: argparse.ArgumentParser, argv: list[str]) -> str:
 
 def parse_mpc_parameters(items: list[str]) -> dict[str, Any]:
     """``["w_nox=4e-05", ...]`` -> ``{"w_nox": 4e-05}``, names checked against the MPC FMU parameters."""
-    from fmu_common.mpc_parameters import MPC_PARAMETERS
+    from controllers_fmu.mpc.fmu_parameters import MPC_PARAMETERS
 
     defaults = {name: default for name, default, _ in MPC_PARAMETERS}
     out: dict[str, Any] = {}

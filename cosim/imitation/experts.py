@@ -68,7 +68,7 @@ def make_expert(kind: str, svm_lpv_path: Path = DEFAULT_SVM_LPV,
     if kind == "lpv-mpc":
         from controllers_fmu.lpv import SvmLpvModel
         from controllers_fmu.mpc import LpvMpc
-        from fmu_common.mpc_parameters import config_from_parameters
+        from controllers_fmu.mpc.fmu_parameters import config_from_parameters
 
         return LpvMpc(SvmLpvModel.load(svm_lpv_path), config_from_parameters(dict(mpc_parameters or {})))
     raise ValueError(f"unknown expert {kind!r} (lpv-mpc, synthetic, auto)")

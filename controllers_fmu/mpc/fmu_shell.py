@@ -1,9 +1,9 @@
 """The FMU shell shared by LpvMPC.fmu and LinearMPC.fmu.
 
-Importable from source (``fmu_common.mpc_shell``) and copied into each of the two FMUs by
-``cosim/build.py`` (under that FMU's package, imports renamed). Horizon, weights and
-limits are FMU parameters (``fmu_common/mpc_parameters.py``); diagnostics:
-solve_time_ms, solver_status (0 ok, >0 fallback: ``mpc/config.py``
+Importable from source (``controllers_fmu.mpc.fmu_shell``) and copied into each of the two FMUs
+by ``cosim/build.py`` (under that FMU's package, imports renamed). Horizon, weights and
+limits are FMU parameters (``controllers_fmu/mpc/fmu_parameters.py``); diagnostics:
+solve_time_ms, solver_status (0 ok, >0 fallback: ``controllers_fmu/mpc/config.py``
 STATUS_DOC), slack_ppm, cost.
 """
 
@@ -12,10 +12,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from controllers_fmu.base import Measurement
+from fmu_common.fmishell import ControllerShell
 
-from .fmishell import ControllerShell
-from .mpc_parameters import MPC_PARAMETERS, config_from_parameters
+from ..base import Measurement
+from .fmu_parameters import MPC_PARAMETERS, config_from_parameters
 
 DIAGNOSTICS = ("solve_time_ms", "solver_status", "slack_ppm", "cost")
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from controllers_fmu.mpc.config import MpcConfig
+from .config import MpcConfig
 
 _D = MpcConfig()
 
