@@ -397,10 +397,10 @@ def test_cold_start_does_not_accept_a_clipped_step(shipped):
     cmd = _fresh_step(model, MpcConfig(), x, up, ref, np.zeros(3))
     assert cmd.diagnostics["solver_status"] == 0
     j = ocp_cost(exact.cfg, exact.evaluator, np.array(x), cmd.u, np.array(up), ref, np.zeros(3))[0]
-    # the old method stopped 1.1e-2 above; on the refitted plant's model (issue 15) the converged move
-    # lies 2.0e-7 above (inside tol_u_frac = 1e-3 of the step test; 6e-10 with tol_u_frac = 1e-5)
-    assert (j - j_opt) / j_opt < 1e-6
-    np.testing.assert_allclose(cmd.u, u_opt, atol=1e-2)  # 0.006 mg of FQ off (the step test allows 0.07)
+    # a step-length test stopped 1.1e-2 above; the verified optimum (KKT residual below KKT_TOL) is
+    # at the best IPOPT start to within IPOPT's own tolerance
+    assert (j - j_opt) / j_opt < 1e-7
+    np.testing.assert_allclose(cmd.u, u_opt, atol=2e-3)
     # stopped short by the cap after the same 2 QPs, it says so
     cmd2 = _fresh_step(model, MpcConfig(max_iterations=2), x, up, ref, np.zeros(3))
     assert cmd2.diagnostics["iterations"] == 2 and cmd2.diagnostics["solver_status"] == 1
@@ -419,7 +419,7 @@ def test_non_convex_region_finds_the_global_minimum(shipped, point):
     np.testing.assert_allclose(cmd.u, u_opt, atol=2e-3)
     # the problem really is non-convex there: one SQP run (no second start) stops at the other minimum
     class OneStart(LpvMpc):
-        def _second_starts(self, z, upl):
+        def _second_starts(self, run):
             return []
 
     one = OneStart(model, MpcConfig())

@@ -16,23 +16,35 @@ from fmu_common.signals import CONSTRAINTS
 _BOX = [CONSTRAINTS[k] for k in ("fuel_mg", "soi_deg_atdc", "vgt_pct_open")]
 
 #: Solver status codes written to ``Command.diagnostics["solver_status"]``.
-STATUS_OK = 0  #: converged to a local optimum of the NLP; that move is applied
-STATUS_MAX_ITER = 1  #: scheduling iteration cap reached; last (feasible, in-box) QP solution applied
-STATUS_PARTIAL = 2  #: a later QP of the iteration failed; last good iterate of this cycle applied
+STATUS_OK = 0  #: verified first-order optimum of the NLP (KKT residual below ``KKT_TOL``); that move is applied
+STATUS_MAX_ITER = 1  #: QP cap reached before the optimum was verified; best evaluated iterate applied
+STATUS_PARTIAL = 2  #: a later QP of the iteration failed; best evaluated iterate of this cycle applied
 STATUS_HOLD = 3  #: no usable solution this cycle (solver raised/failed/garbage); previous move held, clipped
 STATUS_MODEL_FAIL = 4  #: model evaluation failed or was non-finite; previous move held, clipped
+#: frozen scheduling only: its fixed point reached (the QP at p(u) returns u), which is not an NLP optimum
+STATUS_FIXED_POINT = 5
 #: set by the FMU shell (``fmu_common.fmishell.ControllerShell``), not by the core: the core returned a
 #: non-finite command; the previous command is held
 STATUS_SHELL_NON_FINITE = 9
 
+#: Tolerance of the first-order optimality test of status 0 [-]: the KKT residual of the NLP at the
+#: move (``LpvMpc._kkt_residual``: the projected gradient of the Lagrangian on the input box and the
+#: slack's bound, each entry times its input's span or the NOx range, and the complementarity of the NOx
+#: rows, all in units of the cost) must be at most ``KKT_TOL * (1 + |J|)``, J the move's true cost.
+KKT_TOL = 1e-5
+
 STATUS_DOC: dict[int, str] = {
-    STATUS_OK: "ok: converged (KKT point of the NLP: vanishing QP step, or a Newton step on an unchanged "
-    "active set predicting an error below tolerance); where the NOx limit binds, the better of two starts",
-    STATUS_MAX_ITER: "iteration cap reached: last QP solution applied, or the best evaluated iterate if the "
-    "last trial step raised the true cost (in the box, finite)",
-    STATUS_PARTIAL: "QP or model failure after the first QP: last good iterate of this cycle applied",
+    STATUS_OK: "ok: verified first-order optimum: at the applied move the KKT residual of the NLP (projected "
+    "gradient of the Lagrangian on the box and the slack bound, times the spans, plus the NOx-row "
+    "complementarity; multipliers of the last QP) is <= KKT_TOL (1 + |J|); where the move ends on a box "
+    "bound or with a NOx limit or the slack active, the cheaper of two starts",
+    STATUS_MAX_ITER: "QP cap (max_iterations) reached before the optimum was verified: the evaluated iterate "
+    "with the lowest true cost applied (in the box, finite)",
+    STATUS_PARTIAL: "QP or model failure after the first QP: the best evaluated iterate of this cycle applied",
     STATUS_HOLD: "solver failure on the first QP: previous move (last feasible plan) held, clipped to the box",
     STATUS_MODEL_FAIL: "model evaluation failed or non-finite: previous move held, clipped to the box",
+    STATUS_FIXED_POINT: "frozen scheduling: its fixed point reached (the QP for p(u) returns u; not an NLP "
+    "optimum, whose first-order conditions include dA/du, dB/du, dc/du)",
     STATUS_SHELL_NON_FINITE: "set by the FMU shell: the core returned a non-finite command; previous command held",
 }
 
@@ -125,19 +137,22 @@ class MpcConfig:
     #: "newton": as gauss_newton plus the exact second-order term of the Lagrangian Hessian (analytic
     #: for a kernel-form model; GN Hessian used when that term makes it indefinite): quadratic convergence.
     #: Both SQP variants check the true cost (exact-penalty merit) of every iterate and reject a step
-    #: that raised it (one second-order correction, then halving). Chosen default: "newton", which
-    #: matches IPOPT on the true NLP (see the report / benchmarks/bench_mpc.py).
+    #: that raised it (one second-order correction, then halving), and report status 0 only where the
+    #: KKT residual of the NLP is below ``KKT_TOL``; "frozen" reports its fixed point as status 5.
+    #: Chosen default: "newton", which matches IPOPT on the true NLP (see benchmarks/bench_mpc.py).
     scheduling_method: str = "newton"
     #: Relaxation of the frozen-scheduling iteration, u <- u + w (u_QP - u), 0 < w <= 1 [-]. Chosen:
     #: the plain iteration (w = 1) oscillates on the NOx/SOI coupling (contraction about -0.9).
     frozen_relaxation: float = 0.5
-    #: Cap on scheduling updates per SQP run [-]: model evaluations, each normally followed by one QP
-    #: (a merit-rejected trial point uses one up without a QP). Chosen: 8 lets the rare hard cycles
-    #: (non-convex region, NOx limit reached by a large move) converge; typical cycles use 1-2.
-    #: A cycle where the NOx limit binds makes a second run from the opposite SOI/VGT corner
-    #: (see ``controller.py``, "Globalisation"), with its own cap.
+    #: Cap on QPs per SQP run [-] (each QP is followed by a model evaluation at its solution, where the
+    #: success rule is tested; see ``controller.py``). Chosen: 8 lets the rare hard cycles (non-convex
+    #: region, NOx limit reached by a large move) converge; a settled cycle uses 0-1. A cycle whose move
+    #: ends on a box bound or with the NOx limit active makes a second run (see ``controller.py``,
+    #: "Second start"), with its own cap.
     max_iterations: int = 8
-    #: Convergence tolerance on the move between iterations, as a fraction of each input's box span [-].
+    #: Step tolerance as a fraction of each input's box span [-]: the frozen-scheduling iteration's
+    #: fixed-point test, and how close to a bound an input counts as on it (second start). The SQP
+    #: methods' status 0 is not a step test: see ``KKT_TOL``.
     tol_u_frac: float = 1e-3
     #: QP solver primal feasibility tolerance (daqp ``primal_tol``) [unit of the constraint].
     qp_primal_tol: float = 1e-7

@@ -34,38 +34,39 @@ merit); a step that raised it gets one second-order correction, then is halved.
 The first iterate of a cycle uses the last computed second-order Hessian term
 (a settled cycle needs no second derivatives); later iterates compute it fresh.
 
-Convergence test (sound from a cold start as well as in a settled loop):
+Success rule (status 0 means a verified first-order optimum, never a short step):
 
-* stop when the QP step of the scheduling inputs (FQ, SOI) is below
-  ``tol_u_frac`` of their span: the QP at u_j returned u_j, so u_j satisfies
-  the KKT conditions of the NLP (whatever Hessian the QP had);
-* or stop early when a Newton step predicts an error below half of that:
-  after a step of normalised size dn the error left is ~ C dn^2, with C
-  estimated from successive steps (carried across cycles, forgotten at a
-  reset). Both the estimate and this exit are used only for a *Newton step*:
-  exact (fresh, positive definite) Newton Hessian, no merit rejection
-  before it, and the QP's active set (box bounds, slack, NOx rows) unchanged
-  from the previous QP. A step that ran into a box bound or off one (or
-  changed the active NOx rows), a Gauss-Newton fallback step and a step with
-  the lagged Hessian are not Newton steps of one smooth problem, and their
-  length says nothing about the error left;
-* else the iteration cap gives ``STATUS_MAX_ITER`` (the move is applied but
-  reported as not converged).
+* every iterate u_j is evaluated (model and exact rollout) before anything is
+  decided, so its true cost J(u_j) and gradient are known; the QP about u_j has
+  that gradient and the true NOx rows at u_j;
+* u_j is accepted as the solution when its KKT residual
+  (:meth:`LpvMpc._kkt_residual`, with the multipliers of the QP that led to it)
+  is at most ``config.KKT_TOL * (1 + |J(u_j)|)``: status 0, u_j applied;
+* else the QP at u_j is solved and its solution is the next iterate; when
+  ``max_iterations`` QPs are spent first, the evaluated iterate with the lowest
+  true cost is applied with status 1;
+* the frozen-scheduling iteration has no NLP gradient: it stops at its fixed
+  point (the QP step below ``tol_u_frac`` of the span) with status 5.
 
-Globalisation: where the NOx limit binds (upper NOx rows or slack active in the
-last QP) the NLP can be non-convex, with a second local minimum at the opposite
-SOI/VGT corner of the box. A second run starts there (FQ kept), and the move
-with the lower true cost is applied with its own run's status. Status 0 means
-a local optimum (the better of the two where the NOx limit binds), not a
-certified global one.
+The applied move is always an evaluated iterate: the ``cost`` diagnostic is its
+true cost, and a settled cycle whose previous move is still optimal needs no QP.
+
+Second start (globalisation): where the move of the first run ends on a bound
+of the input box, or with a NOx limit (upper or lower) or the slack active, the
+NLP can have another local minimum. One more run starts from
+:meth:`LpvMpc._second_starts` (NOx active: the opposite SOI/VGT corner, FQ kept,
+and that corner with the inputs on a bound flipped too; bounds only: the inputs
+on a bound moved ``SECOND_START_INWARD`` of their span into the box, a run that
+stops when its first QP steps back onto the same bounds), and the move with the
+lower true cost is applied with its own run's status. Status 0 means a verified
+local optimum (the best of the runs), not a certified global one.
 
 ``Command.diagnostics`` (per cycle): ``solve_time_ms`` wall time of the whole
 ``step`` [ms]; ``t_model_ms`` model (kernel) evaluations incl. derivatives;
 ``t_build_ms`` predictions, sensitivities, merit, Newton terms, QP assembly;
 ``t_solve_ms`` QP solver calls; ``solver_status`` (see STATUS_DOC);
-``slack_ppm`` NOx slack of the applied plan; ``cost`` OCP cost of the applied
-move under the last linearisation (= the true NLP cost at convergence);
-``iterations`` QPs solved.
+``slack_ppm`` NOx slack of the applied plan; ``cost`` true OCP cost of the
+applied move (exact rollout of the model, best slack); ``iterations`` QPs solved.
 """
 
 from __future__ import annotations
@@ -79,6 +80,8 @@ import numpy as np
 from ..base import Command, Measurement
 from . import fastpath
 from .config import (
+    KKT_TOL,
+    STATUS_FIXED_POINT,
     STATUS_HOLD,
     STATUS_MAX_ITER,
     STATUS_MODEL_FAIL,
@@ -89,6 +92,10 @@ from .config import (
 from .problem import ModelEvaluator, QpSolver, daqp_solve
 
 _NS = 1e-6  # ns -> ms
+#: Second start where the move ends on a box bound with no NOx limit active: each input on a bound
+#: moved this fraction of its span into the box [-]. Chosen: 0.1 (from the random probe of
+#: ``tests/test_mpc_success.py``).
+SECOND_START_INWARD = 0.1
 _new = object.__new__
 
 
@@ -115,35 +122,36 @@ def _from_plain(v: Any) -> Any:
 class _Run:
     """Outcome of one SQP run of :meth:`LpvMpc._run` (plain attributes)."""
 
-    __slots__ = ("status", "z", "cost", "plan", "iters", "dh", "nox_active")
+    __slots__ = ("status", "z", "cost", "plan", "iters", "dh", "nox_active", "box_active")
 
     def __init__(self) -> None:
         self.status = STATUS_OK
-        self.z: list[float] | None = None  #: [u (3), slack] applied by this run
-        self.cost = math.nan
-        #: (v, dv/du, x0, u_j, d, du) of the last QP: the data of the predicted plan
+        self.z: list[float] | None = None  #: [u (3), slack] applied by this run (an evaluated iterate)
+        self.cost = math.nan  #: true OCP cost of that move (exact rollout, best slack)
+        #: (v, dv/du, x0, u, d, du = 0) at the applied move: the data of its predicted plan
         self.plan: tuple[Any, ...] | None = None
         self.iters = 0  #: QPs solved
         self.dh: list[float] | None = None  #: last fresh second-order Hessian term
-        self.nox_active = False  #: upper NOx rows or slack active in the last QP
+        self.nox_active = False  #: a NOx limit (upper or lower) or the slack active at the applied move
+        self.box_active: tuple[int, ...] = ()  #: -1 / +1 per input: on its lower / upper bound, else 0
 
 
 class _Loop:
-    """Bookkeeping of one run's iteration (see the module doc, "Convergence test")."""
+    """Bookkeeping of one run's iteration."""
 
-    __slots__ = ("best_pt", "best_merit", "best_s", "n_back", "soc_done", "base", "dn_prev", "sig_prev",
-                 "lam_rows")
+    __slots__ = ("best_pt", "best_merit", "best_s", "best_plan", "n_back", "soc_done", "base", "lam_rows",
+                 "fixed")
 
     def __init__(self) -> None:
         self.best_pt: list[float] | None = None  #: best accepted iterate (lowest true cost)
         self.best_merit = math.inf  #: its true cost
         self.best_s = 0.0  #: its slack
+        self.best_plan: tuple[Any, ...] | None = None  #: its predicted-plan data
         self.n_back = 0  #: merit rejections so far
         self.soc_done = False  #: a second-order correction was tried since the last accepted iterate
         self.base: tuple[Any, ...] | None = None  #: QP data of the last solved QP (for the correction)
-        self.dn_prev = 0.0  #: normalised size of the previous QP step, 0 when it was no plain Newton step
-        self.sig_prev: int | None = None  #: active set of the previous QP of this run
         self.lam_rows: list[float] | None = None  #: NOx-row multipliers of the last QP
+        self.fixed = False  #: frozen scheduling: the last QP returned its own expansion point
 
 
 class LpvMpc:
@@ -181,6 +189,9 @@ class LpvMpc:
         self._span_sched_l = np.where(self.evaluator.sched_mask, span, np.inf).tolist()
         self._umin_l = self._umin.tolist()
         self._umax_l = self._umax.tolist()
+        # an input counts as on a bound of the box within tol_u_frac of its span
+        self._lo_act = (self._umin + self.cfg.tol_u_frac * span).tolist()
+        self._hi_act = (self._umax - self.cfg.tol_u_frac * span).tolist()
         # (state, clamp) of the states with a bias estimate
         self._bias_rows = [(r, float(lim)) for r, (on, lim) in enumerate(zip(self.cfg.bias_states, self.cfg.bias_limit,
                                                                               strict=True)) if on]
@@ -203,11 +214,10 @@ class LpvMpc:
         self.d = np.zeros(3)
         self._x_last: list[float] | None = None
         self._plan_raw: tuple[Any, ...] | None = None
-        self._c_newton: float | None = None  # Newton contraction estimate (see step)
         self._dh_lag: list[float] | None = None  # last second-order Hessian term (see step)
 
     #: The attributes that make up the controller's internal state between cycles.
-    _STATE = ("u_prev", "d", "_x_last", "_plan_raw", "_c_newton", "_dh_lag")
+    _STATE = ("u_prev", "d", "_x_last", "_plan_raw", "_dh_lag")
 
     def get_state(self) -> dict[str, Any]:
         """JSON-serialisable copy of the internal state (for FMU state get/set)."""
@@ -334,26 +344,23 @@ class LpvMpc:
 
     def _globalise(self, run: _Run, x0l: list[float], tref: float, upl: list[float],
                    tm: list[int]) -> tuple[_Run, int]:
-        """Where the NOx limit is binding the NLP can be non-convex, with a second local minimum at
-        the opposite SOI/VGT corner of the box (retarded injection and a closed VGT cut NOx as well as
-        advanced injection and an open VGT do, at different fuel costs): start a second SQP run from
-        that corner, FQ kept, and keep whichever move has the lower true cost. Returns the run kept
-        and the QP iterations of all runs."""
+        """Second start where the first run's move ends on a bound of the input box or with a NOx
+        limit (or the slack) active: there the NLP can have another local minimum (on the other side
+        of the bound, or at the opposite SOI/VGT corner: retarded injection and a closed VGT cut NOx as
+        well as advanced injection and an open VGT do, at different fuel costs). One more SQP run from
+        :meth:`_second_starts`; the move with the lower true cost is kept, with its own run's status.
+        Returns the run kept and the QP iterations of all runs."""
         iters = run.iters
-        if not (self._globalise_on and run.z is not None and run.status <= STATUS_MAX_ITER and run.nox_active):
+        if not (self._globalise_on and run.z is not None and run.status <= STATUS_MAX_ITER
+                and (run.nox_active or any(run.box_active))):
             return run, iters
-        j1 = math.nan
-        for start in self._second_starts(run.z, upl):
-            run2 = self._run(x0l, tref, upl, start, False, tm)
+        screen = None if run.nox_active else run.box_active
+        for start in self._second_starts(run):
+            run2 = self._run(x0l, tref, upl, start, False, tm, screen)
             iters += run2.iters
-            if run2.z is not None and run2.status <= STATUS_MAX_ITER:
-                tb = time.perf_counter_ns()
-                if math.isnan(j1):
-                    j1 = self._true_cost(x0l, run.z, upl, tref)
-                j2 = self._true_cost(x0l, run2.z, upl, tref)
-                tm[1] += time.perf_counter_ns() - tb
-                if j2 < j1 - 1e-9 * (1.0 + abs(j1)):
-                    run, j1 = run2, j2
+            if run2.z is not None and run2.status <= STATUS_MAX_ITER and \
+                    run2.cost < run.cost - 1e-9 * (1.0 + abs(run.cost)):
+                run = run2
         return run, iters
 
     def _command(self, run: _Run, x0l: list[float], iters: int, t0: int, tm: list[int]) -> Command:
@@ -394,52 +401,63 @@ class LpvMpc:
         cmd.__dict__.update(fuel_mg=ul[0], soi_deg_atdc=ul[1], vgt_pct_open=ul[2], diagnostics=diag)
         return cmd
 
-    def _second_starts(self, z: list[float], upl: list[float]) -> list[list[float]]:
-        """Starting points of the extra SQP runs when the NOx limit binds at the first run's move z:
-        the opposite SOI/VGT corner of the box (each input at the bound farther from z), FQ kept."""
-        lo, hi = self._umin_l, self._umax_l
-        return [[z[0], lo[1] if z[1] > 0.5 * (lo[1] + hi[1]) else hi[1],
-                 lo[2] if z[2] > 0.5 * (lo[2] + hi[2]) else hi[2]]]
+    def _second_starts(self, run: _Run) -> list[list[float]]:
+        """Starts of the further SQP runs, from the first run's move z.
 
-    def _true_cost(self, x0l: list[float], z: list[float], upl: list[float], tref: float) -> float:
-        """True OCP cost (exact rollout, best slack) of the move z[:3]; inf if the model fails."""
-        ul = [z[0], z[1], z[2]]
-        try:
-            vl, _g, _h = self.evaluator.eval_lists(x0l, ul, False, False)
-        except Exception:  # noqa: BLE001 - model failure: this move cannot be scored
-            return math.inf
-        j = self._sqp.rollout_cost(vl, x0l, ul, self.d.tolist(), upl, tref)
-        return j if math.isfinite(j) else math.inf
+        * A NOx limit or the slack active: SOI and VGT at the opposite corner of the box (each at the
+          bound farther from z: the other way of cutting NOx), FQ kept; and, where an input ends on a
+          bound of the box, that corner with each such input also moved to its opposite bound.
+        * Else (inputs on a bound only): each such input moved ``SECOND_START_INWARD`` of its span into
+          the box, the rest kept: a local minimum on a bound can hide a cheaper one just inside it,
+          behind a ridge in the cost that the SQP from the other side does not cross."""
+        lo, hi, sp = self._umin_l, self._umax_l, self._span_l
+        z = run.z
+        assert z is not None
+        act = run.box_active
+        if not run.nox_active:
+            f = SECOND_START_INWARD
+            return [[z[k] - act[k] * f * sp[k] for k in range(3)]]
+        corner = [z[0]] + [lo[k] if z[k] > 0.5 * (lo[k] + hi[k]) else hi[k] for k in (1, 2)]
+        flipped = [lo[k] if act[k] > 0 else (hi[k] if act[k] < 0 else corner[k]) for k in range(3)]
+        return [corner] if flipped == corner else [corner, flipped]
 
     def _run(self, x0l: list[float], tref: float, upl: list[float], start: list[float], first: bool,
-             tm: list[int]) -> _Run:
+             tm: list[int], screen: tuple[int, ...] | None = None) -> _Run:
         """One SQP (or frozen-scheduling) run from ``start``; ``first``: the cycle's first run (it
         updates the bias estimate and may use the lagged Hessian term).
 
-        Per iterate: evaluate the model at u_j (:meth:`_evaluate`), linearise, reject a step that
-        raised the true cost (:meth:`_reject_step`), add the Newton term (:meth:`_newton_qp`),
-        solve the QP, then test convergence (:meth:`_converged`)."""
+        Per iterate u_j: evaluate the model (:meth:`_evaluate`) and linearise about u_j (exact true
+        cost and gradient there); reject a step that raised the true cost (:meth:`_reject_step`);
+        stop where u_j is verified first-order optimal (:meth:`_kkt_residual`, status 0) or where the
+        QP cap is reached (status 1: the best evaluated iterate applied); else add the Newton term
+        (:meth:`_newton_qp`), solve the QP, and its solution is the next iterate. The applied move is
+        always an evaluated iterate, so its true cost is known."""
         cfg = self.cfg
         method = self._method
         newton = method == "newton"
         sqp_like = newton or method == "gauss_newton"
         sqp = self._sqp
         run = _Run()
-        status = STATUS_OK
+        status = STATUS_MAX_ITER
         lp = _Loop()
         ujl = list(start)
         dl = self.d.tolist()
-        for it in range(cfg.max_iterations):
+        cap = cfg.max_iterations
+        tol = KKT_TOL
+        it = 0
+        while True:
             # first iterate of a cycle: the last computed second-order term stands in for the fresh one
             # (a settled cycle then needs no second derivatives at all); later iterates compute it
-            fresh = newton and (it > 0 or not first or self._dh_lag is None)
+            # (and a screened second start's first QP, which only says where the descent leads)
+            fresh = newton and (it > 0 or not first or self._dh_lag is None) and screen is None
+            it += 1
             ev = self._evaluate(x0l, ujl, sqp_like, fresh, tm)
             tb = time.perf_counter_ns()
             if ev is None:
-                status = STATUS_MODEL_FAIL if run.z is None else STATUS_PARTIAL
+                status = STATUS_MODEL_FAIL if lp.best_pt is None else STATUS_PARTIAL
                 break
             vl, gl, hs = ev
-            if first and it == 0:
+            if first and it == 1:
                 self._update_bias(x0l, vl, ujl)
                 dl = self.d.tolist()
             # the lagged second-order term goes into this QP; a fresh one is computed below, at u_j
@@ -450,39 +468,114 @@ class LpvMpc:
             if sqp_like:
                 u_next = self._reject_step(lp, run, ujl, xs, mj, sj, tb, tm)
                 if u_next is not None:
+                    if run.iters >= cap:
+                        break
                     ujl = u_next
                     continue
+            else:  # frozen scheduling and the linear MPC: every iterate is taken
+                lp.best_pt, lp.best_merit, lp.best_s = ujl, mj, sj
+            lp.best_plan = (vl, gl, x0l, ujl, dl, [0.0, 0.0, 0.0])
+            if method == "frozen":
+                if lp.fixed:
+                    status = STATUS_FIXED_POINT
+                    break
+            else:
+                if self._kkt_residual(ujl, sj, h, f3, rows, xs, lp.lam_rows) <= tol * (1.0 + abs(mj)):
+                    status = STATUS_OK
+                    break
+            if run.iters >= cap:
+                break
             lo = hi = None
             if gl is not None and cfg.gn_step_frac < 1.0:
                 lo = [max(b, u - cfg.gn_step_frac * s) for b, u, s in zip(sqp.lo, ujl, self._span_l, strict=True)]
                 hi = [min(b, u + cfg.gn_step_frac * s) for b, u, s in zip(sqp.hi, ujl, self._span_l, strict=True)]
-            exact_h = False  # this QP has the exact (fresh, positive definite) Newton Hessian
             if want_ds and ds is not None and hs is not None and gl is not None:
-                h, f3, const, exact_h = self._newton_qp(run, lp, vl, gl, hs, xs, ds, ujl, tref, h, f3, const)
+                h, f3, const, _exact = self._newton_qp(run, lp, vl, gl, hs, xs, ds, ujl, tref, h, f3, const)
             qp = sqp.qp(h, f3, const, rows, an, lo, hi)
             lp.base = (h, f3, const, rows, an, lo, hi)
             tc = time.perf_counter_ns()
             tm[1] += tc - tb
-            z, fval, lam = self._solve_qp(qp)
+            z, _fval, lam = self._solve_qp(qp)
             tm[2] += time.perf_counter_ns() - tc
             run.iters += 1
             if z is None:
-                status = STATUS_HOLD if run.z is None else STATUS_PARTIAL
+                status = STATUS_HOLD if run.iters == 1 else STATUS_PARTIAL
                 break
-            run.z, run.cost = z, fval
-            du = [z[0] - ujl[0], z[1] - ujl[1], z[2] - ujl[2]]
-            run.plan = (vl, gl, x0l, ujl, dl, du)  # predicted_plan recomputes D_i from these
             lp.lam_rows = None if lam is None else lam[4:]
-            if method == "linear" or self._converged(lp, du, lam, exact_h, newton):
-                break
-            ujl = [u + cfg.frozen_relaxation * s for u, s in zip(ujl, du, strict=True)] if method == "frozen" else z[:3]
-        else:
-            status = STATUS_MAX_ITER
+            if screen is not None:
+                # a start moved inward from the first run's bounds: its first QP step back onto all of
+                # them means the QP model there descends into the first run's basin; the run ends
+                if all(not a or (z[k] >= self._hi_act[k] if a > 0 else z[k] <= self._lo_act[k])
+                       for k, a in enumerate(screen)):
+                    run.status = STATUS_HOLD
+                    return run
+                screen = None
+            if method == "frozen":
+                tl = self._tol_sched_l
+                lp.fixed = abs(z[0] - ujl[0]) <= tl[0] and abs(z[1] - ujl[1]) <= tl[1] and abs(z[2] - ujl[2]) <= tl[2]
+                ujl = [u + cfg.frozen_relaxation * (v - u) for u, v in zip(ujl, z[:3], strict=True)]
+            else:
+                ujl = z[:3]
         run.status = status
-        if run.z is not None and lp.lam_rows is not None:
-            # daqp: > 0 upper bound active
-            run.nox_active = run.z[3] > 1e-9 or max(lp.lam_rows[cfg.horizon:]) > 0.0
+        if status == STATUS_HOLD or lp.best_pt is None:
+            return run  # nothing applied from this run: the previous move is held
+        u = lp.best_pt
+        run.z, run.cost, run.plan = [*u, lp.best_s], lp.best_merit, lp.best_plan
+        lo, hi = self._lo_act, self._hi_act
+        run.box_active = tuple(-1 if u[k] <= lo[k] else (1 if u[k] >= hi[k] else 0) for k in range(3))
+        run.nox_active = lp.best_s > 1e-9 or (lp.lam_rows is not None and any(lp.lam_rows))
         return run
+
+    def _kkt_residual(self, u: list[float], s: float, h: list[float], f3: list[float],
+                      rows: tuple[list[float], list[float]], xs: list[list[float]], lam_rows: list[float] | None
+                      ) -> float:
+        """First-order optimality measure of the NLP at (u, s) (s the move's best slack), in cost units.
+
+        The QP about u has the true cost's gradient at u (H u + f: the QP is the first-order expansion
+        of the prediction there) and the true NOx rows at u (m_i, NOx_i = xs_i). With the multipliers
+        lam of the last QP (any estimate: the measure is a certificate for whatever lam it is given,
+        lam = 0 where none) it is the largest of
+
+        * the projected gradient of the Lagrangian on the box, per input times that input's span:
+          |u_k - clip(u_k - r_k, lo_k, hi_k)| span_k, r = grad J + sum_i lam_i m_i;
+        * the same for the slack on s >= 0, times the NOx range nox_max - nox_min;
+        * the complementarity sum_i |lam_i| (distance of NOx row i from its limit at (u, s)).
+
+        Zero exactly at a KKT point of the NLP (all rows are feasible at (u, s) by the choice of s)."""
+        sqp = self._sqp
+        g0 = h[0] * u[0] + h[1] * u[1] + h[2] * u[2] + f3[0]
+        g1 = h[3] * u[0] + h[4] * u[1] + h[5] * u[2] + f3[1]
+        g2 = h[6] * u[0] + h[7] * u[1] + h[8] * u[2] + f3[2]
+        gs = sqp.hss * s + sqp.ws1
+        comp = 0.0
+        if lam_rows is not None:
+            n = sqp.n
+            rlo, rhi = rows  # [m_i, 1] (NOx_i + s >= nox_min), [m_i, -1] (NOx_i - s <= nox_max) per step
+            nmin, nmax = sqp.nox_min, sqp.nox_max
+            for i in range(n):
+                ll = lam_rows[i]  # daqp sign convention: < 0 where a lower limit is active
+                lu = lam_rows[n + i]  # > 0 where an upper limit is active
+                if ll != 0.0 or lu != 0.0:
+                    m = 4 * i
+                    lt = ll + lu
+                    g0 += lt * rlo[m]
+                    g1 += lt * rlo[m + 1]
+                    g2 += lt * rlo[m + 2]
+                    gs += ll - lu
+                    nox = xs[i + 1][2]
+                    comp += abs(ll) * (nox + s - nmin) + abs(lu) * (nmax + s - nox)
+        lo, hi, sp = self._umin_l, self._umax_l, self._span_l
+        r = 0.0
+        for k, g in ((0, g0), (1, g1), (2, g2)):
+            v = u[k] - g
+            v = lo[k] if v < lo[k] else (hi[k] if v > hi[k] else v)
+            e = abs(u[k] - v) * sp[k]
+            if e > r:
+                r = e
+        e = abs(s - (s - gs if s - gs > 0.0 else 0.0)) * (sqp.nox_max - sqp.nox_min)
+        if e > r:
+            r = e
+        return r if r > comp else comp
 
     def _evaluate(self, x0l: list[float], ujl: list[float], grad: bool, fresh: bool, tm: list[int]
                   ) -> tuple[list[float], list[float] | None, Any] | None:
@@ -507,10 +600,6 @@ class LpvMpc:
         point, or None when u_j is accepted (then it becomes the best point)."""
         if lp.best_pt is not None and mj > lp.best_merit + 1e-10 * (1.0 + abs(lp.best_merit)) and lp.n_back < 4:
             lp.n_back += 1
-            run.z = lp.best_pt + [lp.best_s]  # if the cap ends the loop here, apply the best point
-            run.cost = lp.best_merit
-            lp.dn_prev = 0.0  # the next step does not follow a Newton step: no contraction estimate
-            lp.sig_prev = None  # nor a predicted-error exit
             u_soc = None
             if not lp.soc_done and lp.base is not None:
                 lp.soc_done = True
@@ -543,37 +632,6 @@ class LpvMpc:
             return h, f3, const, False  # keep the Gauss-Newton Hessian this iteration
         run.dh = dh
         return fastpath.add_hessian_term(h, f3, const, dh, ujl)
-
-    def _converged(self, lp: _Loop, du: list[float], lam: list[float] | None, exact_h: bool, newton: bool) -> bool:
-        """Convergence test after the QP at u_j returned the step du (see the module doc)."""
-        tl = self._tol_sched_l
-        if abs(du[0]) <= tl[0] and abs(du[1]) <= tl[1] and abs(du[2]) <= tl[2]:
-            return True  # the QP at u_j returned u_j: its KKT conditions are the NLP's
-        sig = None
-        if lam is not None:
-            # the QP's active set (box bounds, slack, NOx rows) as a bit mask
-            sig = 0
-            for i, v in enumerate(lam):
-                if v != 0.0:
-                    sig |= (2 if v > 0.0 else 1) << (2 * i)
-        done = False
-        if newton:
-            # quadratic convergence: after a Newton step of (normalised) size dn the error left is
-            # ~ C dn^2. C is estimated from successive steps (carried across cycles), and both the
-            # estimate and the early exit need the QP's active set unchanged from the previous QP:
-            # a step that ran into a bound (or off one, or changed the NOx rows) is no Newton step
-            # of one smooth problem, and its length says nothing about the error left
-            sp = self._span_sched_l
-            dn = max(abs(du[0]) / sp[0], abs(du[1]) / sp[1], abs(du[2]) / sp[2])
-            same = exact_h and sig is not None and sig == lp.sig_prev
-            if same and lp.dn_prev > 0.0:
-                c_obs = dn / (lp.dn_prev * lp.dn_prev)
-                self._c_newton = c_obs if self._c_newton is None else max(c_obs, 0.8 * self._c_newton)
-            if same and self._c_newton is not None and self._c_newton * dn * dn <= 0.5 * self.cfg.tol_u_frac:
-                done = True
-            lp.dn_prev = dn if exact_h else 0.0
-        lp.sig_prev = sig
-        return done
 
     def predicted_plan(self) -> np.ndarray | None:
         """Predicted x(k+1..k+Np) (Np, 3) of the last applied move (first-order about the last iterate)."""

@@ -1,0 +1,204 @@
+"""The LPV-MPC's success rule: status 0 only at a verified first-order optimum, a second start past
+the bound it stops on, and the ``cost`` diagnostic equal to the applied move's true cost.
+
+Reference: the exact NLP (:class:`controllers_fmu.mpc.exact.ExactLpvMpc`, IPOPT) from many starts
+(the 8 corners of the input box, the previous move, the fast controller's own move and random
+interior points), every IPOPT answer scored with the true cost (:func:`.problem.ocp_cost`).
+
+* A *premature stop* is a status-0 move that IPOPT, started at that very move, still improves by
+  more than ``PREMATURE_REL`` (relative): the move was not a local optimum. There must be none.
+* A status-0 move more than ``GLOBAL_REL`` above the best of all starts, but not improvable from
+  itself, is another local minimum: counted and printed (the documentation lists the probe's).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from controllers_fmu.base import Measurement
+from controllers_fmu.lpv import SvmLpvModel
+from controllers_fmu.mpc import LpvMpc, MpcConfig
+from controllers_fmu.mpc.config import KKT_TOL, STATUS_DOC, STATUS_MAX_ITER, STATUS_OK
+from controllers_fmu.mpc.exact import ExactLpvMpc
+from controllers_fmu.mpc.problem import ocp_cost
+
+MODEL = Path(__file__).resolve().parents[1] / "controllers_fmu" / "artifacts" / "svm_lpv_1500rpm.npz"
+#: a status-0 move that IPOPT started there improves by more than this (relative) is a premature stop
+PREMATURE_REL = 1e-6
+#: a status-0 move above the best of all starts by more than this (relative) is another local minimum
+GLOBAL_REL = 1e-4
+
+#: Four reproducible points (x0 torque N*m, p_man kPa, NOx ppm; u(k-1) FQ mg, SOI CAD aTDC, VGT %;
+#: torque reference N*m; disturbance estimate d) and the optimum J* of the true cost (multi-start
+#: IPOPT). The step-length test stopped at A and B short of the optimum (4.5e-4 and 0.61 % above),
+#: at C on a bound with a cheaper minimum just inside it (1.7e-4 above), at D in the far corner of
+#: a far extrapolation (146 % above).
+POINTS = {
+    "A": ((129.952, 174.193, 276.587), (46.1671, 6.18441, 90.9680), 301.497, (-88.6604, 0.0, -6.60009),
+          (74.9697, -2.0, 91.0997), 217.3149),
+    "B": ((228.257, 81.1430, 86.9464), (33.6320, -0.180688, 75.7988), 84.1537, (-48.3147, 0.0, 116.692),
+          (22.3399, 11.0, 77.9955), 705.9319),
+    "C": ((236.966, 137.535, 215.084), (59.8926, 11.0, 95.4553), 284.949, (-0.375639, 0.0, -0.641062),
+          (68.2928, 9.97984, 95.5834), 131.6525),
+    "D": ((125.257, 239.170, 175.950), (29.6445, 7.01546, 76.2601), 182.740, (-60.7606, 0.0, -49.0430),
+          (80.0, -2.0, 100.0), 9319.0),
+}
+
+
+@pytest.fixture(scope="module")
+def model() -> SvmLpvModel:
+    return SvmLpvModel.load(MODEL)
+
+
+@pytest.fixture(scope="module")
+def exact(model) -> ExactLpvMpc:
+    return ExactLpvMpc(model, MpcConfig())
+
+
+def fresh_step(model, cfg: MpcConfig, x, u_prev, ref, d):
+    """One step of a cold controller (as after a reset or an FMU start) from u(k-1) and the estimate d."""
+    ctrl = LpvMpc(model, cfg)
+    ctrl.u_prev = np.array(u_prev, dtype=float)
+    ctrl.d = np.array(d, dtype=float)
+    return ctrl.step(Measurement(float(ref), float(x[0]), float(x[1]), float(x[2]), 1500.0))
+
+
+def set_nox_limit(exact: ExactLpvMpc, nox_max_ppm: float) -> None:
+    """The reference solver with another NOx upper limit (its constraint bounds are plain arrays)."""
+    exact.cfg = dataclasses.replace(exact.cfg, nox_max_ppm=nox_max_ppm)
+    exact._ubg = np.tile([nox_max_ppm, np.inf], exact.cfg.horizon)
+
+
+def reference(exact: ExactLpvMpc, x, ref, u_prev, d, starts) -> tuple[float, np.ndarray]:
+    """(best true cost, its move) of IPOPT from every start."""
+    best = (math.inf, np.full(3, np.nan))
+    for s in starts:
+        u, _s, _c, status, _t = exact.solve(x, ref, u_prev, d, np.asarray(s, dtype=float))
+        if status == 0:
+            j = ocp_cost(exact.cfg, exact.evaluator, x, u, u_prev, ref, d)[0]
+            if j < best[0]:
+                best = (j, u)
+    return best
+
+
+def corners(cfg: MpcConfig) -> list[tuple[float, ...]]:
+    return list(itertools.product(*zip(cfg.u_min, cfg.u_max, strict=True)))
+
+
+@pytest.mark.parametrize("name", sorted(POINTS))
+def test_the_four_points_reach_the_optimum(model, exact, name):
+    x, up, ref, d, u_opt, j_opt = POINTS[name]
+    x, up, d = np.array(x), np.array(up), np.array(d)
+    cfg = MpcConfig()
+    set_nox_limit(exact, cfg.nox_max_ppm)
+    cmd = fresh_step(model, cfg, x, up, ref, d)
+    j = ocp_cost(cfg, exact.evaluator, x, cmd.u, up, ref, d)[0]
+    j_ref, u_ref = reference(exact, x, ref, up, d, [*corners(cfg), tuple(up), tuple(cmd.u)])
+    assert cmd.diagnostics["solver_status"] == STATUS_OK
+    assert (j - j_ref) / j_ref < 1e-7  # at (or, by IPOPT's tolerance, below) the best of all IPOPT starts
+    assert math.isclose(j_ref, j_opt, rel_tol=1e-5)  # the optimum as recorded with the point
+    np.testing.assert_allclose(cmd.u, u_opt, atol=2e-3)
+    # the cost diagnostic is the applied move's true cost (not the last QP's model value)
+    assert math.isclose(cmd.diagnostics["cost"], j, rel_tol=1e-12)
+
+
+def test_the_step_length_alone_does_not_give_status_0(model, exact):
+    """Capped at the QPs that the step-length test stopped after at point A, the move is not yet
+    verified: status 1, not 0."""
+    x, up, ref, d = POINTS["A"][:4]
+    cmd = fresh_step(model, MpcConfig(max_iterations=2), x, up, ref, d)
+    assert cmd.diagnostics["solver_status"] == STATUS_MAX_ITER
+
+
+def test_second_start_past_the_bound(model, exact):
+    """At C one SQP run ends on the SOI bound; without the second start the move stays there."""
+    x, up, ref, d, u_opt, _ = POINTS["C"]
+
+    class OneStart(LpvMpc):
+        def _second_starts(self, run):
+            return []
+
+    ctrl = OneStart(model, MpcConfig())
+    ctrl.u_prev, ctrl.d = np.array(up), np.array(d)
+    cmd = ctrl.step(Measurement(ref, *x, 1500.0))
+    assert cmd.u[1] == MpcConfig().u_max[1] and cmd.diagnostics["solver_status"] == STATUS_OK
+    assert abs(cmd.u[1] - u_opt[1]) > 0.9
+
+
+def test_status_doc_names_the_rule():
+    assert "KKT" in STATUS_DOC[STATUS_OK] and 0 < KKT_TOL < 1e-3
+
+
+def random_problems(n: int, seed: int, cfg: MpcConfig) -> list[tuple]:
+    """n random problems over the whole box: previous move, state, reference, disturbance estimate
+    (torque and NOx, within the estimator's clamp) and NOx upper limit."""
+    rng = np.random.default_rng(seed)
+    lo, hi = np.array(cfg.u_min), np.array(cfg.u_max)
+    out = []
+    for _ in range(n):
+        up = rng.uniform(lo, hi)
+        x = rng.uniform([20.0, 80.0, 0.0], [450.0, 260.0, 900.0])
+        ref = rng.uniform(60.0, 350.0)
+        d = np.array([rng.uniform(-100.0, 100.0), 0.0, rng.uniform(-300.0, 300.0)])
+        nox_max = rng.uniform(150.0, 800.0)
+        out.append((x, up, ref, d, nox_max))
+    return out
+
+
+def probe(model, exact, n: int, seed: int) -> dict[str, list]:
+    """Fast controller against multi-start IPOPT on n random problems; the findings by kind."""
+    cfg0 = MpcConfig()
+    rng = np.random.default_rng(seed + 1)
+    lo, hi = np.array(cfg0.u_min), np.array(cfg0.u_max)
+    found: dict[str, list] = {"premature": [], "other_minimum": [], "capped": [], "ok": []}
+    for x, up, ref, d, nox_max in random_problems(n, seed, cfg0):
+        cfg = dataclasses.replace(cfg0, nox_max_ppm=float(nox_max))
+        set_nox_limit(exact, float(nox_max))
+        cmd = fresh_step(model, cfg, x, up, ref, d)
+        st = int(cmd.diagnostics["solver_status"])
+        j = ocp_cost(cfg, exact.evaluator, x, cmd.u, up, ref, d)[0]
+        assert math.isclose(cmd.diagnostics["cost"], j, rel_tol=1e-9, abs_tol=1e-9)
+        j_loc, _ = reference(exact, x, ref, up, d, [tuple(cmd.u)])
+        starts = [*corners(cfg), tuple(up), *(tuple(rng.uniform(lo, hi)) for _ in range(4))]
+        j_best, u_best = reference(exact, x, ref, up, d, starts)
+        j_best = min(j_best, j_loc)
+        row = (x.tolist(), up.tolist(), ref, d.tolist(), nox_max, cmd.u.tolist(), j, j_best, st)
+        if st != STATUS_OK:
+            found["capped"].append(row)
+        elif j - j_loc > PREMATURE_REL * max(1.0, abs(j_loc)):
+            found["premature"].append(row)
+        elif j - j_best > GLOBAL_REL * max(1.0, abs(j_best)):
+            found["other_minimum"].append(row)
+        else:
+            found["ok"].append(row)
+    return found
+
+
+def _report(found: dict[str, list]) -> None:
+    print({k: len(v) for k, v in found.items()})
+    for kind in ("premature", "other_minimum", "capped"):
+        for r in found[kind]:
+            print(kind, "x", np.round(r[0], 3).tolist(), "u_prev", np.round(r[1], 4).tolist(), "ref",
+                  round(r[2], 3), "d", np.round(r[3], 3).tolist(), "nox_max", round(r[4], 1), "u",
+                  np.round(r[5], 4).tolist(), f"J {r[6]:.6g} best {r[7]:.6g} rel {(r[6] - r[7]) / r[7]:.2e} "
+                  f"status {r[8]}")
+
+
+def test_random_probe_small(model, exact):
+    found = probe(model, exact, 40, seed=24)
+    _report(found)
+    assert not found["premature"]
+    assert len(found["ok"]) >= 36
+
+
+@pytest.mark.slow
+def test_random_probe_800(model, exact):
+    found = probe(model, exact, 800, seed=2024)
+    _report(found)
+    assert not found["premature"]
