@@ -93,8 +93,8 @@ from .problem import ModelEvaluator, QpSolver, daqp_solve
 
 _NS = 1e-6  # ns -> ms
 #: Second start where the move ends on a box bound with no NOx limit active: each input on a bound
-#: moved this fraction of its span into the box [-]. Chosen: 0.1 (from the random probe of
-#: ``tests/test_mpc_success.py``).
+#: moved this fraction of its span into the box [-]. Chosen: 0.1 (point C of ``tests/test_mpc_success.py``:
+#: the cheaper minimum lies 1 CAD inside the SOI bound; starts 4-23 % of the span inside reach it).
 SECOND_START_INWARD = 0.1
 _new = object.__new__
 
