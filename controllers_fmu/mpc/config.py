@@ -33,8 +33,8 @@ STATUS_SHELL_NON_FINITE = 9
 #: rows, all in units of the cost) must be at most ``KKT_TOL * (1 + |J|)``, J the move's true cost.
 #: Chosen: 3e-5. On the random probe of ``tests/test_mpc_success.py`` (800 points) 1e-4 let one move stop
 #: 1.2e-6 (relative) above the optimum it could still reach; 1e-5 is at the floor where the SQP's steps stop
-#: lowering the true cost on some closed-loop cycles (0.37 % of the bench_speed cycles then end at the cap,
-#: against 0.09 % with 3e-5).
+#: lowering the true cost on some closed-loop cycles (measured on the 100 000 bench_speed cycles: 367 end at
+#: the cap with 1e-5, 283 with 3e-5).
 KKT_TOL = 3e-5
 
 STATUS_DOC: dict[int, str] = {
