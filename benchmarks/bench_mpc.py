@@ -37,6 +37,7 @@ from _targets import Target, add_check_options, verdict  # noqa: E402
 
 from controllers_fmu.base import Measurement  # noqa: E402
 from controllers_fmu.mpc import LinearMpc, LpvMpc, MpcConfig  # noqa: E402
+from controllers_fmu.mpc.config import KKT_TOL  # noqa: E402
 from controllers_fmu.mpc.exact import ExactLpvMpc  # noqa: E402
 from controllers_fmu.mpc.suboptimality import compare_fast_exact  # noqa: E402
 from controllers_fmu.mpc.synthetic import SyntheticSvmLpvModel, linearised_model, simulate_step  # noqa: E402
@@ -118,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
           f"load average at start {os.getloadavg()[0]:.2f}; python {platform.python_version()}, numpy {np.__version__}")
     cfg = MpcConfig()
     print(f"config: Np={cfg.horizon}, method={cfg.scheduling_method}, max_iterations={cfg.max_iterations}, "
-          f"tol_u_frac={cfg.tol_u_frac}, bias_states={cfg.bias_states}")
+          f"KKT_TOL={KKT_TOL}, tol_u_frac={cfg.tol_u_frac}, bias_states={cfg.bias_states}")
     x0 = np.array([150.0, 150.0, 250.0])
     refs = reference(args.cycles, args.seed)
 
