@@ -61,7 +61,7 @@ SIGNALS: dict[str, Signal] = {
         _S("solve_time_ms", "ms", 0.0, 1e4, "Controller compute time for this cycle", 0.0),
         _S("solver_status", "-", -10.0, 10.0, "Controller status: 0 ok, >0 fallback used (see controller docs)", 0.0),
         _S("slack_ppm", "ppm", 0.0, 1e5, "NOx soft-constraint slack of the optimal plan", 0.0),
-        _S("cost", "-", -1e12, 1e12, "Optimal cost of the MPC problem", 0.0),
+        _S("cost", "-", -1e12, 1e12, "Cost of the applied move: the MPC objective evaluated at the command sent", 0.0),
     ]
 }
 
