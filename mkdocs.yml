@@ -38,6 +38,7 @@ nav:
       - The benchmark ECU: benchmark-ecu.md
       - Identification: identification.md
       - The MPCs: mpc.md
+      - The MPC's success rule: mpc-success-rule.md
       - The imitation controller: imitation.md
   - Results:
       - The paper's table, recomputed: results.md

@@ -58,6 +58,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=2, help="timings of each tree, alternating")
     ap.add_argument("--json", type=Path, default=None, help="write every figure to this JSON file")
     ap.add_argument("--child", nargs=3, metavar=("TREE", "ROWS", "OUT"), help=argparse.SUPPRESS)
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import _report
+
+    if "--child" not in (argv if argv is not None else sys.argv[1:]):
+        _report.add_docs_option(ap)
     args = ap.parse_args(argv)
     if args.child:
         _time_tree(*args.child)
@@ -101,6 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"load average at end {os.getloadavg()[0]:.2f}")
     if args.json:
         args.json.write_text(json.dumps({"rev": rev_sha, "cycles": args.cycles, "results": results}, indent=1))
+    _report.write_report("mpc_against", args)
     return 0
 
 
