@@ -43,6 +43,15 @@ import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .build_native import (
+    CFLAGS,
+    FMI2_HEADER,
+    NATIVE_SPECS,
+    Twin,
+    build_native_fmu,
+    c_compiler,
+    no_feedthrough,
+)
 from .provenance import git_commit
 
 REPO = Path(__file__).resolve().parent.parent
@@ -52,10 +61,9 @@ PROJECT_PACKAGES = ("fmu_common", "controllers_fmu", "fmus")
 #: the FMI layer every Python-backed FMU runs
 SHELL = ("fmu_common/__init__.py", "fmu_common/signals.py", "fmu_common/fmishell.py")
 LOADER_SOURCE = REPO / "fmu_common" / "native" / "fmu_loader.c"
-FMI2_HEADER = REPO / "fmu_common" / "native" / "fmi2_abi.h"  #: FMI 2.0 types, shared by our C code
 RUNTIME_SCRIPT = REPO / "fmu_common" / "python_runtime.py"
 #: how the loader is compiled (also written into the FMU's sources/ for a rebuild elsewhere)
-LOADER_CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden")
+LOADER_CFLAGS = CFLAGS
 LOADER_LIBS = ("-ldl", "-lpthread")
 
 
@@ -152,14 +160,6 @@ def python_runtime() -> str:
     return "# the Python this FMU was built against (python -m cosim build)\n" + mod.describe()
 
 
-def c_compiler() -> str | None:
-    """The system C compiler (``$CC``, else cc/gcc/clang), or None."""
-    for cand in (os.environ.get("CC"), "cc", "gcc", "clang"):
-        if cand and shutil.which(cand):
-            return shutil.which(cand)
-    return None
-
-
 def compile_loader(out: Path) -> Path | None:
     """Compile the native loader to ``out``; None (with a message) when no C compiler exists."""
     cc = c_compiler()
@@ -191,13 +191,6 @@ _BUILD_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
 """
 
 
-def _no_feedthrough(xml: str) -> str:
-    """Declare in ModelStructure that no output depends directly on any input."""
-    def fix(block: re.Match[str]) -> str:
-        return re.sub(r'<Unknown index="(\d+)"\s*/>', r'<Unknown index="\1" dependencies=""/>', block.group(0))
-    return re.sub(r"<Outputs>.*?</Outputs>", fix, xml, flags=re.S)
-
-
 def _finish(fmu: Path, name: str, loader: Path | None) -> None:
     """Post-process pythonfmu's archive: our loader as the linux64 binary, its sources, ModelStructure."""
     import pythonfmu
@@ -209,7 +202,7 @@ def _finish(fmu: Path, name: str, loader: Path | None) -> None:
     with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
         for info, data in entries:
             if info.filename == "modelDescription.xml":
-                data = _no_feedthrough(data.decode("utf-8")).encode("utf-8")
+                data = no_feedthrough(data.decode("utf-8")).encode("utf-8")
             elif info.filename == binary and loader is not None:
                 z.writestr(f"binaries/linux64/{name}_pythonfmu.so", data)
                 data = loader.read_bytes()
@@ -287,17 +280,25 @@ def build_fmu(spec: FmuSpec, dest: Path = DEFAULT_DEST, force: bool = False,
 
 
 #: FMUs written in C by us (``cosim/build_native.py``), built when a C compiler exists
-NATIVE: tuple[str, ...] = ("ImitationMPCNative",)
+NATIVE: tuple[str, ...] = tuple(NATIVE_SPECS)
 ALL_FMUS: tuple[str, ...] = (*SPECS, *NATIVE)
+
+
+def twin(name: str, artifact_dir: Path | None = None) -> Twin:
+    """The Python FMU ``name`` of :data:`SPECS` as the native builder needs it (its slave, data
+    files, requirements and the files its variables derive from)."""
+    spec = SPECS[name]
+    files = tuple(_artifacts(spec, artifact_dir))
+    return Twin(REPO / spec.slave, files, spec.requirements,
+                (REPO / spec.slave, *(REPO / m for m in spec.modules), *files))
 
 
 def build_any(name: str, dest: Path = DEFAULT_DEST, force: bool = False,
               artifact_dir: Path | None = None) -> Path | None:
     """Build one FMU of :data:`ALL_FMUS` (None: a native FMU without a C compiler)."""
-    if name in NATIVE:
-        from .build_native import build_native
-
-        return build_native(dest, force, artifact_dir)
+    if name in NATIVE_SPECS:
+        spec = NATIVE_SPECS[name]
+        return build_native_fmu(spec, twin(spec.twin, artifact_dir), dest, force)
     return build_fmu(SPECS[name], dest, force, artifact_dir)
 
 

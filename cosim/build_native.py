@@ -1,103 +1,216 @@
-"""ImitationMPCNative.fmu: the imitation controller as an FMU written in C (no Python).
+"""The native FMUs: FMI 2.0 co-simulation FMUs written in C (no Python at run time).
 
-Assembled by ``python -m cosim build`` (``cosim.build.ensure_built`` dispatches here):
+Every native FMU is one model (``fmu_common/native/<model>.c``) over the one shared FMI layer
+(``fmu_common/native/fmi2_cs.c``, contract in ``fmi2_cs.h``), plus generated C: the model's data
+(network weights, maps, plant parameters) exported by :mod:`cosim.export_c` with the SHA-256 of
+its source in the header comment, and ``fmu_vars.h``, the variable table. A native FMU stands in
+for a Python FMU, its *twin*: the variable table and ``modelDescription.xml`` are taken from the
+twin's own declarations (its slave class is instantiated here, as pythonfmu's builder does, and
+asked for its XML), so names, value references, causalities, variabilities, start values, units
+and descriptions are the twin's; only the model name, identifier, GUID, the CoSimulation flags
+(``needsExecutionTool="false"``, ``canSerializeFMUstate="true"``) and ``<SourceFiles>`` change
+(and the variables a spec drops, e.g. the imitation twin's ``network`` choice).
 
-1. the Python ImitationMPC.fmu is built (cached) and its ``modelDescription.xml`` is the
-   template: the same variables (less the ``network`` parameter: the C FMU's network is the
-   shipped 1500 rpm one, compiled in), value references, descriptions and ModelStructure; only
-   the model name, identifier, GUID, ``needsExecutionTool="false"``,
-   ``canSerializeFMUstate="true"`` and the ``<SourceFiles>`` list change;
-2. ``fmu_vars.h`` (value references, start values, GUID) is generated from it;
-3. ``imitation_net.{h,c}`` are generated from the weights (``cosim.export_c``);
-4. ``fmu_common/native/imitation_fmu.c`` (our FMI 2.0 implementation) and the network are
-   compiled with the system C compiler into ``binaries/linux64/ImitationMPCNative.so``;
-5. the archive carries every source in ``sources/`` (with ``buildDescription.xml``), so the
-   FMU can be rebuilt for another platform (e.g. ``fmpy compile``), and the weights'
-   provenance JSON in ``resources/``.
+Assembled by ``python -m cosim build`` (``cosim.build`` calls :func:`build_native_fmu` with the
+twin; this module imports nothing from ``cosim.build``):
 
-Without a C compiler this one FMU is skipped, with a message.
+1. the twin's modelDescription -> ``fmu_vars.h``; the spec's generator -> the data sources;
+2. ``fmi2_cs.c`` + the model + the generated sources, compiled with the system C compiler into
+   ``binaries/linux64/<name>.so``; when ``x86_64-w64-mingw32-gcc`` is on PATH also into
+   ``binaries/win64/<name>.dll`` (``-static``: no DLL beside it), else a one-line note;
+3. every source in ``sources/`` with ``buildDescription.xml``, so any tool can compile the FMU
+   for its platform (e.g. ``fmpy compile``); the data's provenance JSON (when it has one) in
+   ``resources/``.
+
+Without a C compiler a native FMU is skipped, with a message.
 """
 
 from __future__ import annotations
 
 import hashlib
+import importlib.util
+import inspect
+import os
+import re
+import shutil
 import subprocess
 import sys
 import tempfile
 import uuid
 import xml.etree.ElementTree as ET
 import zipfile
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
-from .build import DEFAULT_DEST, FMI2_HEADER, REPO, SPECS, _artifacts, build_fmu, c_compiler
-from .export_c import render
+from . import export_c
 
-NAME = "ImitationMPCNative"
-SHELL = REPO / "fmu_common" / "native" / "imitation_fmu.c"
+REPO = Path(__file__).resolve().parent.parent
+NATIVE_DIR = REPO / "fmu_common" / "native"
+FMI2_HEADER = NATIVE_DIR / "fmi2_abi.h"  #: FMI 2.0 types, shared by all our C code
+LAYER = ("fmi2_cs.c", "fmi2_cs.h")  #: the shared FMI 2.0 CS layer of every native FMU
+#: how our C is compiled for linux64 (the native FMUs and the Python FMUs' loader)
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden")
-SOURCES = ("imitation_fmu.c", "imitation_net.c")
+#: the win64 cross-compiler, and its flags (static: the DLL needs no MinGW runtime beside it)
+MINGW = "x86_64-w64-mingw32-gcc"
+WIN_CFLAGS = ("-std=c99", "-O2", "-shared", "-static")
 
 
-def _drop_network_parameter(md: ET.Element) -> None:
-    """The Python FMU's ``network`` parameter chooses weights at run time; the C FMU has its
-    network compiled in (the shipped 1500 rpm one), so the parameter is left out. It is the
-    last variable, so the other value references and the ModelStructure indices stay."""
+def c_compiler() -> str | None:
+    """The system C compiler (``$CC``, else cc/gcc/clang), or None."""
+    for cand in (os.environ.get("CC"), "cc", "gcc", "clang"):
+        if cand and shutil.which(cand):
+            return shutil.which(cand)
+    return None
+
+
+def no_feedthrough(xml: str) -> str:
+    """Declare in ModelStructure that no output depends directly on any input (outputs change
+    only in doStep, so hosts see no algebraic loop)."""
+    def fix(block: re.Match[str]) -> str:
+        return re.sub(r'<Unknown index="(\d+)"\s*/>', r'<Unknown index="\1" dependencies=""/>', block.group(0))
+    return re.sub(r"<Outputs>.*?</Outputs>", fix, xml, flags=re.S)
+
+
+@dataclass(frozen=True)
+class Twin:
+    """The Python FMU a native FMU stands in for, as ``cosim.build`` describes it."""
+
+    slave: Path  #: its slave script (the variables are declared there)
+    files: tuple[Path, ...]  #: the data files its constructor reads from ``resources/``
+    requirements: tuple[str, ...]  #: the packages its constructor checks
+    inputs: tuple[Path, ...]  #: every file its variable table derives from (hashed)
+
+
+@dataclass(frozen=True)
+class NativeSpec:
+    """How one native FMU is assembled."""
+
+    name: str  #: model name, identifier and file name
+    twin: str  #: the Python FMU (a key of ``cosim.build.SPECS``) it stands in for
+    model: str  #: the model's C file in ``fmu_common/native/``
+    #: the generated data sources: {file name: text} from the twin's data files by name
+    generate: Callable[[dict[str, Path]], dict[str, str]]
+    description: str
+    data: tuple[str, ...] = ()  #: the twin data files (by name) the generator reads
+    drop: tuple[str, ...] = ()  #: twin variables left out (the last ones, so value references stay)
+    #: the provenance JSON copied into resources/ (by name, from the twin's files), if any
+    provenance: str | None = None
+
+
+NATIVE_SPECS: dict[str, NativeSpec] = {
+    s.name: s
+    for s in [
+        NativeSpec("ImitationMPCNative", "ImitationMPC", "imitation_model.c",
+                   lambda f: export_c.imitation_sources(f["imitation_lstm.safetensors"]),
+                   "Imitative LPV-MPC (LSTM network cloning the LPV-MPC) in C, no Python needed; "
+                   "one doStep = one engine cycle",
+                   data=("imitation_lstm.safetensors",), drop=("network",), provenance="imitation_lstm.json"),
+        NativeSpec("BenchmarkECUNative", "BenchmarkECU", "benchmark_model.c",
+                   lambda f: export_c.benchmark_sources(f["benchmark_maps.json"]),
+                   "Production-style feed-forward benchmark ECU (BM) in C, no Python needed: FQ, SOI, VGT maps "
+                   "over torque demand x speed (bilinear), smoke limiter from P_man, per-cycle rate limits; "
+                   "one doStep = one engine cycle",
+                   data=("benchmark_maps.json",)),
+        NativeSpec("EnginePlantNative", "EnginePlant", "engine_model.c",
+                   lambda f: export_c.engine_sources(),
+                   "Cummins QSB4.5 160 diesel in C, no Python needed: mean-value air path with VGT, per-cycle "
+                   "combustion and thermal NOx; one doStep = one engine cycle (120/n s)"),
+    ]
+}
+
+
+def _twin_description(twin: Twin) -> ET.Element:
+    """The twin's modelDescription.xml as pythonfmu writes it, from its slave class declared in
+    ``twin.slave`` (instantiated with a resources folder holding its data files)."""
+    from pythonfmu import Fmi2Slave
+
+    name = f"_impc_twin_{twin.slave.stem}"
+    spec = importlib.util.spec_from_file_location(name, twin.slave)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    classes = [c for _, c in inspect.getmembers(mod, inspect.isclass)
+               if issubclass(c, Fmi2Slave) and c.__module__ == name]
+    if len(classes) != 1:
+        raise RuntimeError(f"{twin.slave}: expected one FMU slave class, found {[c.__name__ for c in classes]}")
+    with tempfile.TemporaryDirectory(prefix="twin_resources_") as res:
+        for f in twin.files:
+            shutil.copy2(f, Path(res) / f.name)
+        (Path(res) / "requirements.txt").write_text("\n".join(twin.requirements) + "\n")
+        xml = classes[0](instance_name="twin", resources=res).to_xml()
+    xml.attrib.pop("generationDateAndTime", None)  # the native FMU is reproducible byte for byte
+    return ET.fromstring(no_feedthrough(ET.tostring(xml, encoding="unicode")))
+
+
+def _drop(md: ET.Element, names: tuple[str, ...]) -> None:
+    """Leave out the twin variables ``names``; they must be the last ones, so that every other
+    value reference and the ModelStructure indices stay."""
     mv = md.find("ModelVariables")
     svs = mv.findall("ScalarVariable")
-    if svs and svs[-1].get("name") == "network":
-        mv.remove(svs[-1])
+    tail = [v.get("name") for v in svs[len(svs) - len(names):]] if names else []
+    if sorted(tail) != sorted(names):
+        raise ValueError(f"the variables to drop {names} are not the last ones of the twin ({tail})")
+    for v in svs[len(svs) - len(names):]:
+        mv.remove(v)
 
 
-def _vars_header(md: ET.Element, guid: str) -> str:
-    """``fmu_vars.h``: the variable table of the Python FMU, for the C shell."""
+_TYPES = {"Real": "FMU_REAL", "Integer": "FMU_INTEGER", "Boolean": "FMU_BOOLEAN"}
+_CAUSALITIES = {"input": "FMU_INPUT", "output": "FMU_OUTPUT", "parameter": "FMU_PARAMETER", "local": "FMU_LOCAL"}
+
+
+def vars_header(md: ET.Element, guid: str) -> str:
+    """``fmu_vars.h``: the variable table of the FMU (``FMU_VARS``, one ``VR_<name>`` per variable)."""
     svs = md.find("ModelVariables").findall("ScalarVariable")
-    vrs = [int(v.get("valueReference")) for v in svs]
-    if vrs != list(range(len(svs))) or any(v.find("Real") is None for v in svs):
-        raise ValueError("the native shell expects Real variables with value references 0..n-1")
-    by = {v.get("name"): int(v.get("valueReference")) for v in svs}
-    ins = ("torque_ref_Nm", "torque_Nm", "p_man_kPa", "nox_ppm", "speed_rpm")
-    outs = ("fuel_mg", "soi_deg_atdc", "vgt_pct_open")
-    starts = [float(v.find("Real").get("start", "0")) for v in svs]
+    if [int(v.get("valueReference")) for v in svs] != list(range(len(svs))):
+        raise ValueError("the native layer expects value references 0..n-1 in order")
+    rows, vrs = [], []
+    for i, v in enumerate(svs):
+        kind = next((t for t in _TYPES if v.find(t) is not None), None)
+        if kind is None:
+            raise ValueError(f"variable {v.get('name')}: only Real, Integer and Boolean are supported")
+        start = v.find(kind).get("start", "0")
+        value = {"true": 1.0, "false": 0.0}.get(start, None)
+        value = float(start) if value is None else value
+        rows.append(f'    {{"{v.get("name")}", {_TYPES[kind]}, {_CAUSALITIES[v.get("causality", "local")]}, '
+                    f"{value!r}}},")
+        vrs.append(f"#define VR_{v.get('name')} {i}u")
     return "\n".join([
-        "/* fmu_vars.h - generated by python -m cosim build from ImitationMPC.fmu's modelDescription.xml */",
-        "#ifndef IMPC_FMU_VARS_H", "#define IMPC_FMU_VARS_H",
-        f'#define FMU_GUID "{guid}"', f"#define FMU_N_VARS {len(svs)}", f"#define FMU_N_OUT {len(outs)}",
-        f"#define FMU_TIME_VR {by['solve_time_ms']}u",
-        "static const char *const FMU_NAMES[FMU_N_VARS] = {" + ", ".join(f'"{v.get("name")}"' for v in svs) + "};",
-        "static const double FMU_START[FMU_N_VARS] = {" + ", ".join(f"{s:.17g}" for s in starts) + "};",
-        "/* inputs in the network's call order (impc_step), outputs in its output order */",
-        "static const unsigned FMU_IN_VR[5] = {" + ", ".join(str(by[n]) for n in ins) + "};",
-        "static const unsigned FMU_OUT_VR[3] = {" + ", ".join(str(by[n]) for n in outs) + "};",
-        "#endif", "",
-    ])
+        f"/* fmu_vars.h - generated by python -m cosim build from {md.get('modelName')}'s variables */",
+        "#ifndef IMPC_FMU_VARS_H", "#define IMPC_FMU_VARS_H", '#include "fmi2_cs.h"',
+        f'#define FMU_GUID "{guid}"', f"#define FMU_N_VARS {len(svs)}u", *vrs,
+        "static const FmuVar FMU_VARS[FMU_N_VARS] = {", *rows, "};", "#endif", ""])
 
 
-def _model_description(md: ET.Element, guid: str) -> str:
-    md.set("modelName", NAME)
+def _model_description(md: ET.Element, spec: NativeSpec, guid: str, sources: list[str]) -> str:
+    md.set("modelName", spec.name)
     md.set("guid", guid)
-    md.set("generationTool", "imitative-mpc-ci-engine: python -m cosim build (C, cosim.export_c)")
-    md.set("description", "Imitative LPV-MPC (LSTM network cloning the LPV-MPC) in C, no Python needed; "
-                          "one doStep = one engine cycle")
+    md.set("generationTool", "imitative-mpc-ci-engine: python -m cosim build (C, cosim.build_native)")
+    md.set("description", spec.description)
     cs = md.find("CoSimulation")
-    cs.set("modelIdentifier", NAME)
+    cs.set("modelIdentifier", spec.name)
     cs.set("needsExecutionTool", "false")
+    cs.set("canGetAndSetFMUstate", "true")
     cs.set("canSerializeFMUstate", "true")
     files = ET.SubElement(cs, "SourceFiles")
-    for s in SOURCES:
+    for s in sources:
         ET.SubElement(files, "File", name=s)
     ET.indent(md, "\t")
     return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(md, encoding="unicode") + "\n"
 
 
-_BUILD_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
-<!-- Rebuild binaries/<platform>/{name}.<so|dll|dylib> from this folder:
-     cc {cflags} -o {name}.so imitation_fmu.c imitation_net.c -lm
-     imitation_net.c/h: generated by python -m cosim export-c from the weights (SHA-256 in their header). -->
+def build_description(name: str, sources: list[str]) -> str:
+    """``sources/buildDescription.xml``: how to compile the binary from ``sources/`` alone."""
+    files = "\n".join(f'      <SourceFile name="{s}"/>' for s in sources)
+    return f"""<?xml version="1.0" encoding="UTF-8"?>
+<!-- Rebuild binaries/<platform>/{name}.<so|dll|dylib> from this folder, e.g.
+     linux64: cc {' '.join(CFLAGS)} -o {name}.so {' '.join(sources)} -lm
+     win64:   {MINGW} {' '.join(WIN_CFLAGS)} -o {name}.dll {' '.join(sources)}
+     darwin64: cc -std=c99 -O2 -dynamiclib -o {name}.dylib {' '.join(sources)}
+     The generated files name their source artifact and its SHA-256 in their header comment. -->
 <fmiBuildDescription fmiVersion="3.0">
   <BuildConfiguration modelIdentifier="{name}">
-    <SourceFileSet language="C99" compilerOptions="{cflags}">
-      <SourceFile name="imitation_fmu.c"/>
-      <SourceFile name="imitation_net.c"/>
+    <SourceFileSet language="C99" compilerOptions="-std=c99 -O2">
+{files}
     </SourceFileSet>
     <Library name="m"/>
   </BuildConfiguration>
@@ -105,47 +218,66 @@ _BUILD_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
 """
 
 
-def build_native(dest: Path = DEFAULT_DEST, force: bool = False, artifact_dir: Path | None = None) -> Path | None:
-    """Build ImitationMPCNative.fmu into ``dest`` (cached like the others); None without a C compiler."""
+def _compile(cmd: list[str], what: str) -> None:
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise RuntimeError(f"compiling {what} failed:\n{' '.join(cmd)}\n{res.stderr}")
+
+
+def build_native_fmu(spec: NativeSpec, twin: Twin, dest: Path, force: bool = False) -> Path | None:
+    """Build ``<spec.name>.fmu`` into ``dest`` (skipped when its stamp is current); None without
+    a C compiler."""
     cc = c_compiler()
     if cc is None:
-        print(f"cosim build: no C compiler found (cc/gcc/clang, or $CC): {NAME}.fmu is skipped", file=sys.stderr)
+        print(f"cosim build: no C compiler found (cc/gcc/clang, or $CC): {spec.name}.fmu is skipped",
+              file=sys.stderr)
         return None
-    dest = Path(dest)
-    py_fmu = build_fmu(SPECS["ImitationMPC"], dest, False, artifact_dir)
-    weights, provenance = _artifacts(SPECS["ImitationMPC"], artifact_dir)[:2]  # the 1500 rpm network
-    template = zipfile.ZipFile(py_fmu).read("modelDescription.xml")
-    h = hashlib.sha256(template + weights.read_bytes() + SHELL.read_bytes() + FMI2_HEADER.read_bytes()
-                       + Path(__file__).read_bytes()
-                       + (REPO / "cosim" / "export_c.py").read_bytes() + repr((cc, CFLAGS)).encode())
+    mingw = shutil.which(MINGW)
+    by_name = {f.name: f for f in twin.files}
+    missing = [d for d in spec.data if d not in by_name]
+    if missing:
+        raise FileNotFoundError(f"cannot build {spec.name}.fmu: its twin {spec.twin} has no {missing}")
+    layer = [NATIVE_DIR / f for f in (*LAYER, spec.model)] + [FMI2_HEADER]
+    h = hashlib.sha256(repr((spec.name, spec.twin, spec.data, spec.drop, spec.description, cc, CFLAGS,
+                             mingw, WIN_CFLAGS)).encode())
+    for f in (*twin.inputs, *layer, Path(__file__), Path(export_c.__file__)):
+        h.update(f.name.encode() + (f.read_bytes() if f.exists() else b"<missing>"))
     digest = h.hexdigest()
-    out, stamp = dest / f"{NAME}.fmu", dest / f".{NAME}.stamp"
+    dest = Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    out, stamp = dest / f"{spec.name}.fmu", dest / f".{spec.name}.stamp"
     if not force and out.exists() and stamp.exists() and stamp.read_text() == digest:
         return out
-    guid = str(uuid.uuid5(uuid.NAMESPACE_URL, f"impc:{NAME}:{digest}"))
-    md = ET.fromstring(template)
-    _drop_network_parameter(md)
-    vars_h = _vars_header(md, guid)
-    net_h, net_c = render(weights)
+    if mingw is None:
+        print(f"cosim build: {MINGW} not found: {spec.name}.fmu gets no win64 binary "
+              "(apt-get install gcc-mingw-w64-x86-64)", file=sys.stderr)
+    guid = str(uuid.uuid5(uuid.NAMESPACE_URL, f"impc:{spec.name}:{digest}"))
+    md = _twin_description(twin)
+    _drop(md, spec.drop)
+    files = {"fmu_vars.h": vars_header(md, guid), **spec.generate(by_name)}
+    for f in layer:
+        files[f.name] = f.read_text()
+    sources = [s for s in files if s.endswith(".c")]
+    sources = ["fmi2_cs.c", spec.model, *sorted(s for s in sources if s not in ("fmi2_cs.c", spec.model))]
     with tempfile.TemporaryDirectory(prefix="build_native_") as tmp:
         t = Path(tmp)
-        files = {"imitation_fmu.c": SHELL.read_text(), "imitation_net.c": net_c, "imitation_net.h": net_h,
-                 "fmu_vars.h": vars_h, "fmi2_abi.h": FMI2_HEADER.read_text()}
         for n, text in files.items():
             (t / n).write_text(text)
-        cmd = [cc, *CFLAGS, "-o", str(t / f"{NAME}.so"), *(str(t / s) for s in SOURCES), "-lm"]
-        res = subprocess.run(cmd, capture_output=True, text=True)
-        if res.returncode != 0:
-            raise RuntimeError(f"compiling {NAME}.fmu failed:\n{' '.join(cmd)}\n{res.stderr}")
+        srcs = [str(t / s) for s in sources]
+        _compile([cc, *CFLAGS, "-o", str(t / f"{spec.name}.so"), *srcs, "-lm"], f"{spec.name}.fmu (linux64)")
+        if mingw:
+            _compile([mingw, *WIN_CFLAGS, "-o", str(t / f"{spec.name}.dll"), *srcs], f"{spec.name}.fmu (win64)")
         tmp_out = out.with_suffix(".tmp")
         with zipfile.ZipFile(tmp_out, "w", zipfile.ZIP_DEFLATED) as z:
-            z.writestr("modelDescription.xml", _model_description(md, guid))
-            z.write(t / f"{NAME}.so", f"binaries/linux64/{NAME}.so")
-            for n, text in files.items():
-                z.writestr(f"sources/{n}", text)
-            z.writestr("sources/buildDescription.xml",
-                       _BUILD_DESCRIPTION.format(name=NAME, cflags=" ".join(CFLAGS)))
-            z.write(provenance, f"resources/{provenance.name}")
+            z.writestr("modelDescription.xml", _model_description(md, spec, guid, sources))
+            z.write(t / f"{spec.name}.so", f"binaries/linux64/{spec.name}.so")
+            if mingw:
+                z.write(t / f"{spec.name}.dll", f"binaries/win64/{spec.name}.dll")
+            for n in sorted(files):
+                z.writestr(f"sources/{n}", files[n])
+            z.writestr("sources/buildDescription.xml", build_description(spec.name, sources))
+            if spec.provenance and spec.provenance in by_name:
+                z.write(by_name[spec.provenance], f"resources/{spec.provenance}")
         tmp_out.replace(out)
     stamp.write_text(digest)
     return out

@@ -32,9 +32,9 @@ def project_fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 @pytest.fixture(scope="session")
 def native_fmu(project_fmus: dict[str, Path]) -> Path:
     """ImitationMPCNative.fmu (C), built beside the Python FMUs; a C compiler is required."""
-    from cosim.build_native import build_native
+    from cosim.build import build_any
 
-    path = build_native(next(iter(project_fmus.values())).parent)
+    path = build_any("ImitationMPCNative", next(iter(project_fmus.values())).parent)
     assert path is not None, "a C compiler is needed to build ImitationMPCNative.fmu"
     return path
 

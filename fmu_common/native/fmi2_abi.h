@@ -30,7 +30,11 @@ typedef struct {
     fmi2ComponentEnvironment componentEnvironment;
 } fmi2CallbackFunctions;
 
+#if defined(_WIN32)
+#define FMI2_EXPORT __declspec(dllexport)
+#else
 #define FMI2_EXPORT __attribute__((visibility("default")))
+#endif
 
 /* The logger's message is a printf format string (C hosts format it): copy raw into esc
  * with every '%' written '%%', truncated to n bytes (NUL-terminated). */
