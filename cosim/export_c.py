@@ -297,6 +297,7 @@ def engine_sources() -> dict[str, str]:
         body.append(f"static const double grid_{name} = {_c(getattr(g, name))};")
     for name in ("theta", "v", "v_g", "v_g1"):
         body.append(_dvec(f"GRID_{name.upper()}", getattr(g, name)).rstrip())
+    body.append(_dvec("GRID_INV_V_G", 1.0 / g.v_g).rstrip())
     text = "\n".join(body)
     sha = hashlib.sha256(src.read_bytes()).hexdigest()
     values_sha = hashlib.sha256(text.encode()).hexdigest()
