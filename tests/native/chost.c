@@ -2,16 +2,33 @@
  * chost.c - a minimal FMI 2.0 co-simulation host in C, for the tests
  * (tests/test_hosts.py compiles and runs it with a clean environment).
  *
- *   chost BINARY.so RESOURCES_URI GUID STEP_S NSTEPS [VR ...]
+ *   chost BINARY RESOURCES_URI GUID STEP_S NSTEPS [VR=VALUE ...] [VR ...]
  *
- * dlopens the FMU's binary, instantiates (logging on, messages to stderr),
- * sets up the experiment, initialises, does NSTEPS steps of STEP_S seconds,
- * prints the listed real value references' final values (one "vr=value" per
- * line, %.17g), terminates, frees, and exits 0; any failure exits 1-4.
- * With the environment variable CHOST_NO_FREE=1 it exits right after the last
- * step, without fmi2Terminate / fmi2FreeInstance / dlclose.
+ * loads the FMU's binary (dlopen; LoadLibrary on Windows, where it also runs under wine),
+ * instantiates (logging on, messages to stderr), sets up the experiment, sets each VR=VALUE
+ * real input, initialises, does NSTEPS steps of STEP_S seconds, prints the listed real value
+ * references' final values (one "vr=value" per line, %.17g), terminates, frees, and exits 0;
+ * any failure exits 1-4. With the environment variable CHOST_NO_FREE=1 it exits right after
+ * the last step, without fmi2Terminate / fmi2FreeInstance / unloading the library.
+ *
+ * Portable C99: cc -std=c99 -o chost chost.c -ldl, or
+ * x86_64-w64-mingw32-gcc -std=c99 -D__USE_MINGW_ANSI_STDIO=1 -o chost.exe chost.c
  */
+#ifdef _WIN32
+#include <windows.h>
+typedef HMODULE Lib;
+static Lib lib_open(const char *path) { return LoadLibraryA(path); }
+static void *lib_sym(Lib l, const char *name) { return (void *)GetProcAddress(l, name); }
+static void lib_close(Lib l) { FreeLibrary(l); }
+static const char *lib_error(void) { return "LoadLibraryA failed"; }
+#else
 #include <dlfcn.h>
+typedef void *Lib;
+static Lib lib_open(const char *path) { return dlopen(path, RTLD_NOW | RTLD_LOCAL); }
+static void *lib_sym(Lib l, const char *name) { return dlsym(l, name); }
+static void lib_close(Lib l) { dlclose(l); }
+static const char *lib_error(void) { return dlerror(); }
+#endif
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -42,10 +59,11 @@ typedef int (*SetupFn)(Comp, int, double, double, int, double);
 typedef int (*CompFn)(Comp);
 typedef int (*StepFn)(Comp, double, double, int);
 typedef int (*GetRealFn)(Comp, const unsigned *, size_t, double *);
+typedef int (*SetRealFn)(Comp, const unsigned *, size_t, const double *);
 typedef void (*FreeFn)(Comp);
 
 #define SYM(var, type, name)                                                                                 \
-    type var = (type)dlsym(lib, name);                                                                       \
+    type var = (type)lib_sym(lib, name);                                                                       \
     if (!var) {                                                                                              \
         fprintf(stderr, "missing %s\n", name);                                                               \
         return 2;                                                                                            \
@@ -53,12 +71,12 @@ typedef void (*FreeFn)(Comp);
 
 int main(int argc, char **argv) {
     if (argc < 6) {
-        fprintf(stderr, "usage: chost BINARY.so RESOURCES_URI GUID STEP_S NSTEPS [VR ...]\n");
+        fprintf(stderr, "usage: chost BINARY RESOURCES_URI GUID STEP_S NSTEPS [VR=VALUE ...] [VR ...]\n");
         return 1;
     }
-    void *lib = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
+    Lib lib = lib_open(argv[1]);
     if (!lib) {
-        fprintf(stderr, "dlopen: %s\n", dlerror());
+        fprintf(stderr, "loading %s: %s\n", argv[1], lib_error());
         return 2;
     }
     SYM(inst, InstFn, "fmi2Instantiate")
@@ -67,6 +85,7 @@ int main(int argc, char **argv) {
     SYM(exit_init, CompFn, "fmi2ExitInitializationMode")
     SYM(step, StepFn, "fmi2DoStep")
     SYM(get_real, GetRealFn, "fmi2GetReal")
+    SYM(set_real, SetRealFn, "fmi2SetReal")
     SYM(term, CompFn, "fmi2Terminate")
     SYM(free_inst, FreeFn, "fmi2FreeInstance")
     Callbacks cb = {logger, calloc, free, NULL, NULL};
@@ -77,7 +96,18 @@ int main(int argc, char **argv) {
     }
     double h = atof(argv[4]);
     int n = atoi(argv[5]);
-    if (setup(c, 0, 0.0, 0.0, 0, 0.0) > 1 || enter(c) > 1 || exit_init(c) > 1) {
+    if (setup(c, 0, 0.0, 0.0, 0, 0.0) > 1 || enter(c) > 1) {
+        fprintf(stderr, "initialisation failed\n");
+        return 4;
+    }
+    for (int i = 6; i < argc; i++) {
+        const char *eq = strchr(argv[i], '=');
+        if (!eq) continue;
+        unsigned vr = (unsigned)strtoul(argv[i], NULL, 10);
+        double v = strtod(eq + 1, NULL);
+        if (set_real(c, &vr, 1, &v) > 1) return 4;
+    }
+    if (exit_init(c) > 1) {
         fprintf(stderr, "initialisation failed\n");
         return 4;
     }
@@ -88,6 +118,7 @@ int main(int argc, char **argv) {
         }
     }
     for (int i = 6; i < argc; i++) {
+        if (strchr(argv[i], '=')) continue;
         unsigned vr = (unsigned)strtoul(argv[i], NULL, 10);
         double v;
         if (get_real(c, &vr, 1, &v) > 1) return 4;
@@ -98,6 +129,6 @@ int main(int argc, char **argv) {
     if (nofree && nofree[0] == '1') return 0;
     term(c);
     free_inst(c);
-    dlclose(lib);
+    lib_close(lib);
     return 0;
 }
