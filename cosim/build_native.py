@@ -94,7 +94,8 @@ class NativeSpec:
     description: str
     data: tuple[str, ...] = ()  #: the twin data files (by name) the generator reads
     drop: tuple[str, ...] = ()  #: twin variables left out (the last ones, so value references stay)
-    #: the provenance JSON copied into resources/ (by name, from the twin's files), if any
+    #: the JSON copied into resources/ (by name, from the twin's files) for the data's provenance
+    #: (the benchmark's is its maps file itself, so tools read its command box from there), if any
     provenance: str | None = None
 
 
@@ -111,7 +112,7 @@ NATIVE_SPECS: dict[str, NativeSpec] = {
                    "Production-style feed-forward benchmark ECU (BM) in C, no Python needed: FQ, SOI, VGT maps "
                    "over torque demand x speed (bilinear), smoke limiter from P_man, per-cycle rate limits; "
                    "one doStep = one engine cycle",
-                   data=("benchmark_maps.json",)),
+                   data=("benchmark_maps.json",), provenance="benchmark_maps.json"),
         NativeSpec("EnginePlantNative", "EnginePlant", "engine_model.c",
                    lambda f: export_c.engine_sources(),
                    "Cummins QSB4.5 160 diesel in C, no Python needed: mean-value air path with VGT, per-cycle "
@@ -224,6 +225,9 @@ def _compile(cmd: list[str], what: str) -> None:
         raise RuntimeError(f"compiling {what} failed:\n{' '.join(cmd)}\n{res.stderr}")
 
 
+_NOTED: list[str] = []  #: the missing cross-compiler is noted once per process
+
+
 def build_native_fmu(spec: NativeSpec, twin: Twin, dest: Path, force: bool = False) -> Path | None:
     """Build ``<spec.name>.fmu`` into ``dest`` (skipped when its stamp is current); None without
     a C compiler."""
@@ -248,8 +252,9 @@ def build_native_fmu(spec: NativeSpec, twin: Twin, dest: Path, force: bool = Fal
     out, stamp = dest / f"{spec.name}.fmu", dest / f".{spec.name}.stamp"
     if not force and out.exists() and stamp.exists() and stamp.read_text() == digest:
         return out
-    if mingw is None:
-        print(f"cosim build: {MINGW} not found: {spec.name}.fmu gets no win64 binary "
+    if mingw is None and not _NOTED:
+        _NOTED.append(MINGW)
+        print(f"cosim build: {MINGW} not found: the native FMUs get no win64 binary "
               "(apt-get install gcc-mingw-w64-x86-64)", file=sys.stderr)
     guid = str(uuid.uuid5(uuid.NAMESPACE_URL, f"impc:{spec.name}:{digest}"))
     md = _twin_description(twin)

@@ -1,0 +1,84 @@
+"""Using the native FMUs: built by ``python -m cosim build``, named in scenario files, exported as
+an SSP that libcosim runs, loaded by a plain C host with an empty environment, and fuzzed like the
+Python FMUs (cosim.reliability)."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+
+import numpy as np
+import pytest
+from fmpy import read_model_description
+
+from cosim import reliability as rel
+from cosim.build import ALL_FMUS, NATIVE, build_any
+from cosim.master import simulate
+from cosim.scenario import closed_loop, load_scenario
+from cosim.ssp import export_ssp, run_in_libcosim
+
+NAMES = ("EnginePlantNative", "BenchmarkECUNative", "ImitationMPCNative")
+ZERO = ("host_crashes", "hangs", "escaped_exceptions", "fatal_status", "bad_commands", "bad_outputs",
+        "silent_rejections", "accepted_nonfinite", "corrupted_states")
+
+
+@pytest.fixture(scope="module")
+def natives(project_fmus):
+    dest = next(iter(project_fmus.values())).parent
+    return {name: build_any(name, dest) for name in NAMES}
+
+
+def test_build_knows_the_native_fmus():
+    assert set(NAMES) <= set(NATIVE) and set(NAMES) <= set(ALL_FMUS)
+
+
+def test_all_native_scenario_file_and_ssp_in_libcosim(natives, tmp_path):
+    """A scenario file naming the native plant and the native BM runs in our master, and its SSP
+    runs in libcosim with the same numbers bit for bit (Jacobi order, as libcosim steps)."""
+    sc = closed_loop(str(natives["BenchmarkECUNative"]), 1500.0, 150, seed=7,
+                     plant=str(natives["EnginePlantNative"]), plant_parameters={"noise_on": False, "seed": 7})
+    sc.write(tmp_path / "native.json")
+    text = (tmp_path / "native.json").read_text()
+    assert "EnginePlantNative.fmu" in text and "BenchmarkECUNative.fmu" in text
+    sc = load_scenario(tmp_path / "native.json")
+    ssp = export_ssp(sc, tmp_path / "native.ssp")
+    assert {"resources/EnginePlantNative.fmu", "resources/BenchmarkECUNative.fmu"} <= set(zipfile.ZipFile(ssp).namelist())
+    observe = {"plant": ["torque_Nm", "nox_ppm", "p_man_kPa"], "ctrl": ["fuel_mg", "soi_deg_atdc", "vgt_pct_open"]}
+    lc = run_in_libcosim(ssp, 150, observe)
+    ours = simulate(sc, ordering="jacobi")
+    assert ours.ok, ours.error
+    for col, values in lc.items():
+        assert np.array_equal(ours.data[col].to_numpy(), values), col
+
+
+def test_plain_c_host_with_an_empty_environment(natives, chost, tmp_path):
+    """Our C host (tests/native/chost.c) loads each native FMU with ``env -i`` (no Python, no
+    variables) and steps it 200 cycles."""
+    import subprocess
+
+    for name, path in natives.items():
+        where = tmp_path / name
+        with zipfile.ZipFile(path) as z:
+            z.extractall(where)
+        md = read_model_description(str(path))
+        outs = [str(v.valueReference) for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+        r = subprocess.run([str(chost), str(where / "binaries" / "linux64" / f"{name}.so"),
+                            (where / "resources").as_uri(), md.guid, "0.08", "200", *outs],
+                           capture_output=True, text=True, env={}, timeout=60)
+        assert r.returncode == 0, r.stderr
+        values = [float(line.split("=")[1]) for line in r.stdout.split()]
+        assert len(values) == len(outs) and all(np.isfinite(values))
+        deps = subprocess.run(["ldd", str(where / "binaries" / "linux64" / f"{name}.so")], capture_output=True,
+                              text=True).stdout
+        assert "python" not in deps, deps
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_fuzz(natives, name):
+    """The reliability fuzz (NaN, inf, huge, negative and zero steps, calls out of order, state
+    round trips): no crash, no fatal status, no non-finite output, every rejection logged, the
+    state untouched by every rejected call."""
+    r = rel.fuzz_fmu(natives[name], name, n_cases=150, seed=11)
+    assert r["cases_run"] == 150
+    assert {k: r[k] for k in ZERO} == dict.fromkeys(ZERO, 0), json.dumps(r, indent=1)[:3000]
+    assert r["statuses"].get("2", 0) > 10  # the adversarial calls were really rejected (fmi2Discard)
