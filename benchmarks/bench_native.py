@@ -1,0 +1,214 @@
+"""Per-cycle time of the native FMUs (EnginePlantNative, BenchmarkECUNative) against their Python
+twins, on the closed-loop cycles of ``benchmarks/bench_speed.py``, in one run.
+
+    python benchmarks/bench_native.py [--cycles 20000] [--python-cycles 2000] [--check] [--json PATH]
+
+1. The cycles: the LPV-MPC core in closed loop with the plant core (``fmus.engine.EngineModel``, no
+   noise) at 1500 rpm on a random step torque reference (60-350 N*m, each level held 60-160
+   cycles), as bench_speed.py; every cycle's plant inputs (the commands) and controller inputs
+   (the measurements) are recorded.
+2. EnginePlantNative's core in a C loop: the model's step function (fmu_common/native/
+   engine_model.c, as built into the FMU, ``cc -O2``) over the recorded plant inputs, each call
+   timed with the monotonic clock; the Python core ``EngineModel.step`` over the same inputs.
+3. Through fmpy (setReal, then doStep alone timed, then getReal): EnginePlantNative.fmu and
+   EnginePlant.fmu over the plant inputs, BenchmarkECUNative.fmu and BenchmarkECU.fmu over the
+   measurements. The FMUs are built when missing (``python -m cosim build``).
+
+Each native figure is printed with its ratio to the Python twin measured in the same run.
+``--check`` exits 1 when a target is missed: EnginePlantNative core <= 2 us per cycle (median, C
+loop), EnginePlantNative doStep via fmpy <= 6 us, BenchmarkECUNative doStep via fmpy <= 3 us
+(medians). Wall-clock figures on a shared machine include the time other processes take the CPU
+(the load average is printed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _targets import Target, add_check_options, verdict  # noqa: E402
+from bench_speed import fmt, stats  # noqa: E402
+
+from cosim.build import build_any, c_compiler  # noqa: E402
+from fmu_common.signals import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_INPUTS  # noqa: E402
+
+ART = ROOT / "controllers_fmu" / "artifacts"
+#: the C loop over the model's step function (compiled with the FMU's own sources)
+HARNESS = r"""
+#define _POSIX_C_SOURCE 200809L
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+#include "fmi2_cs.h"
+#include "fmu_vars.h"
+static double ns(void) { struct timespec t; clock_gettime(CLOCK_MONOTONIC, &t); return t.tv_sec * 1e9 + t.tv_nsec; }
+int main(int argc, char **argv) {
+    FILE *f = fopen(argv[1], "rb");
+    fseek(f, 0, SEEK_END);
+    long n = ftell(f) / (4 * sizeof(double));
+    rewind(f);
+    double *u = malloc(n * 4 * sizeof(double)), *per = malloc(n * sizeof(double)), vals[FMU_N_VARS], sink = 0.0;
+    if (fread(u, sizeof(double), n * 4, f) != (size_t)(n * 4)) return 1;
+    fclose(f);
+    void *data = calloc(1, FMU_MODEL.data_size);
+    for (unsigned i = 0; i < FMU_MODEL.n_vars; i++) vals[i] = FMU_MODEL.vars[i].start;
+    FMU_MODEL.start(data, vals);
+    if (FMU_MODEL.init(data, vals, NULL) != 0) return 2;
+    const unsigned in[4] = {VR_fuel_mg, VR_soi_deg_atdc, VR_vgt_pct_open, VR_speed_rpm};
+    for (long k = 0; k < n; k++) {
+        for (int j = 0; j < 4; j++) vals[in[j]] = u[4 * k + j];
+        const double h = 120.0 / u[4 * k + 3], t0 = ns();
+        FMU_MODEL.step(data, vals, k * h, h, NULL);
+        per[k] = ns() - t0;
+        sink += vals[VR_torque_Nm];
+    }
+    f = fopen(argv[2], "wb");
+    fwrite(per, sizeof(double), n, f);
+    fclose(f);
+    printf("%ld %.17g\n", n, sink);
+    return 0;
+}
+"""
+
+
+def closed_loop_cycles(n: int, seed: int, speed: float) -> tuple[np.ndarray, np.ndarray]:
+    """(plant inputs (n, 4), controller inputs (n, 5)) of the LPV-MPC + plant core loop."""
+    from controllers_fmu.base import Measurement
+    from controllers_fmu.lpv import SvmLpvModel
+    from controllers_fmu.mpc import LpvMpc, MpcConfig
+    from cosim.signals_gen import random_steps
+    from fmus.engine import EngineModel
+
+    ctrl = LpvMpc(SvmLpvModel.load(ART / "svm_lpv_1500rpm.npz"), MpcConfig())
+    plant = EngineModel()
+    refs = random_steps(n, seed, 60.0, 350.0, 60, 160)
+    u = (*ctrl.u_prev.tolist(), speed)
+    y = plant.step(*u)
+    pin, cin = np.empty((n, 4)), np.empty((n, 5))
+    for k, r in enumerate(refs.tolist()):
+        cin[k] = (r, y["torque_Nm"], y["p_man_kPa"], y["nox_ppm"], speed)
+        c = ctrl.step(Measurement(*cin[k]))
+        pin[k] = (c.fuel_mg, c.soi_deg_atdc, c.vgt_pct_open, speed)
+        y = plant.step(*pin[k])
+    return pin, cin
+
+
+def time_c_core(fmu: Path, pin: np.ndarray, work: Path) -> dict[str, float]:
+    """The native plant's step function in a C loop over ``pin``: per-call wall time [us]."""
+    src = work / "src"
+    with zipfile.ZipFile(fmu) as z:
+        for name in z.namelist():
+            if name.startswith("sources/") and name.endswith((".c", ".h")):
+                (src / Path(name).name).parent.mkdir(parents=True, exist_ok=True)
+                (src / Path(name).name).write_bytes(z.read(name))
+    (src / "harness.c").write_text(HARNESS)
+    exe = work / "harness"
+    subprocess.run([c_compiler(), "-std=c99", "-O2", "-I", str(src), "-o", str(exe), str(src / "harness.c"),
+                    str(src / "fmi2_cs.c"), str(src / "engine_model.c"), "-lm"], check=True)
+    pin.astype(np.float64).tofile(work / "in.bin")
+    subprocess.run([str(exe), str(work / "in.bin"), str(work / "out.bin")], check=True, capture_output=True)
+    return stats(np.fromfile(work / "out.bin", dtype=np.float64) * 1e-3)
+
+
+def time_py_core(pin: np.ndarray) -> dict[str, float]:
+    from fmus.engine import EngineModel
+
+    m = EngineModel()
+    per = np.empty(len(pin))
+    pc = time.perf_counter_ns
+    gc.collect()
+    for k, u in enumerate(pin.tolist()):
+        t0 = pc()
+        m.step(*u)
+        per[k] = pc() - t0
+    return stats(per * 1e-3)
+
+
+def time_fmu(path: Path, rows: np.ndarray, names: tuple[str, ...], outs: tuple[str, ...], plant: bool,
+             ) -> dict[str, float]:
+    """doStep alone through fmpy (setReal before, getReal after, untimed) [us]."""
+    from cosim.master import FmuInstance
+
+    inst = FmuInstance("x", path)
+    inst.initialize(0.0)
+    vin, vout = [inst.vr(v) for v in names], [inst.vr(v) for v in outs]
+    fmu, pc = inst.fmu, time.perf_counter_ns
+    per = np.empty(len(rows))
+    t = 0.0
+    gc.collect()
+    for k, r in enumerate(rows.tolist()):
+        h = 120.0 / r[-1] if plant else 0.08
+        fmu.setReal(vin, r)
+        t0 = pc()
+        fmu.doStep(t, h)
+        per[k] = pc() - t0
+        fmu.getReal(vout)
+        t += h
+    inst.close()
+    return stats(per * 1e-3)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--cycles", type=int, default=20_000, help="closed-loop cycles for the native figures")
+    ap.add_argument("--python-cycles", type=int, default=2000, help="cycles for the Python twins (the first ones)")
+    ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--json", type=Path, default=None, help="write the figures here")
+    add_check_options(ap)
+    args = ap.parse_args(argv)
+    if c_compiler() is None:
+        print("bench_native: no C compiler: the native FMUs cannot be built", file=sys.stderr)
+        return 2
+    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs; {args.cycles} closed-loop cycles "
+          f"(LPV-MPC + plant core, 1500 rpm, seed {args.seed})")
+    pin, cin = closed_loop_cycles(args.cycles, args.seed, 1500.0)
+    npy = min(args.python_cycles, args.cycles)
+    fmus = {n: build_any(n) for n in ("EnginePlantNative", "EnginePlant", "BenchmarkECUNative", "BenchmarkECU")}
+    with tempfile.TemporaryDirectory(prefix="bench_native_") as tmp:
+        res = {"EnginePlantNative core (C loop)": time_c_core(fmus["EnginePlantNative"], pin, Path(tmp))}
+    res["EngineModel.step (Python core)"] = time_py_core(pin[:npy])
+    res["EnginePlantNative.fmu doStep"] = time_fmu(fmus["EnginePlantNative"], pin, PLANT_INPUTS, ("torque_Nm",), True)
+    res["EnginePlant.fmu doStep"] = time_fmu(fmus["EnginePlant"], pin[:npy], PLANT_INPUTS, ("torque_Nm",), True)
+    res["BenchmarkECUNative.fmu doStep"] = time_fmu(fmus["BenchmarkECUNative"], cin, CONTROLLER_INPUTS,
+                                                    CONTROLLER_OUTPUTS, False)
+    res["BenchmarkECU.fmu doStep"] = time_fmu(fmus["BenchmarkECU"], cin[:npy], CONTROLLER_INPUTS,
+                                              CONTROLLER_OUTPUTS, False)
+    for name, s in res.items():
+        print(f"{name:34s} {fmt(s)}")
+    pairs = (("EnginePlantNative core (C loop)", "EngineModel.step (Python core)"),
+             ("EnginePlantNative.fmu doStep", "EnginePlant.fmu doStep"),
+             ("BenchmarkECUNative.fmu doStep", "BenchmarkECU.fmu doStep"))
+    ratios = {}
+    for nat, py in pairs:
+        ratios[nat] = res[py]["median"] / res[nat]["median"]
+        print(f"{nat}: {ratios[nat]:.1f}x faster than {py} (medians, this run)")
+    if args.json:
+        args.json.write_text(json.dumps({"figures_us": res, "speedup_median": ratios, "cycles": args.cycles,
+                                         "python_cycles": npy, "seed": args.seed}, indent=2) + "\n")
+    targets = [
+        Target("EnginePlantNative core, C loop, median", res["EnginePlantNative core (C loop)"]["median"], 2.0,
+               "us", basis=f"{args.cycles} cycles"),
+        Target("EnginePlantNative.fmu doStep via fmpy, median", res["EnginePlantNative.fmu doStep"]["median"], 6.0,
+               "us", basis=f"{args.cycles} cycles"),
+        Target("BenchmarkECUNative.fmu doStep via fmpy, median", res["BenchmarkECUNative.fmu doStep"]["median"],
+               3.0, "us", basis=f"{args.cycles} cycles"),
+    ]
+    return verdict(targets, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
