@@ -137,7 +137,7 @@ static Comp compressor(const Engine *e, double p_im, double omega) {
     Comp c;
     c.w_c = phi * e->k_phi * omega;
     c.dw = dphi_dp * e->k_phi * omega;
-    double eta_c = air_eta_c_max - air_eta_c_curv * pow(phi - air_phi_opt, 2.0);
+    double eta_c = air_eta_c_max - air_eta_c_curv * (phi - air_phi_opt) * (phi - air_phi_opt);
     if (eta_c < air_eta_c_min) eta_c = air_eta_c_min;
     const double dh = pik - 1.0;
     c.p_c = c.w_c * CP_A * e->t_amb * dh / eta_c;
@@ -166,7 +166,7 @@ static void turbine(const Engine *e, double p_em, double t_em, double omega, dou
         const double c_s = sqrt(2.0 * CP_E * t_em * ee);
         const double bsr = c_s > 1e-6 ? air_r_t_m * omega / c_s : 10.0;
         double eta = air_eta_t_max * (air_eta_t_vgt_closed + (1.0 - air_eta_t_vgt_closed) * u);
-        eta -= air_eta_t_curv * pow(bsr - air_bsr_opt, 2.0);
+        eta -= air_eta_t_curv * (bsr - air_bsr_opt) * (bsr - air_bsr_opt);
         if (eta < 0.02) eta = 0.02;
         *p_t = *w_t * CP_E * t_em * ee * eta;
     } else {
@@ -382,15 +382,15 @@ static Cycle combustion_cycle(double fuel_mg, double soi_deg, double speed_rpm, 
             if (nox_k_dp != 0.0) t_b = t_b + nox_k_dp * (ps - base_dp * GRID_INV_V_G[i]) * 1e-5;
             t_b = fmin(fmax(t_b, 1200.0), 3300.0);
             const double it = 1.0 / t_b;
-            const double c_cm = ps * inv_ru * it;
-            const double dxdt = exp(-E_NO * it) * sqrt(c_cm * it) * k_rate;
+            /* exp(-E/T_b) sqrt(c/T_b) T_b with c = p / (R_U 1e6 T_b): sqrt(p / (R_U 1e6)) exp(-E/T_b) */
+            const double a_no = exp(-E_NO * it) * sqrt(ps * inv_ru) * k_rate;
             const double t_bulk = ps * GRID_V[i] * inv_mr;
             /* central differences of ln p (one-sided at the ends of the range from i0) */
             const double dlnp = i == i0 ? lnp[i + 1] - lnp[i]
                               : i == GRID_N - 1 ? lnp[i] - lnp[i - 1] : (lnp[i + 1] - lnp[i - 1]) * 0.5;
             const double cool = fmax(-dlnp, 0.0) * k_cool + k_mix * fmax(1.0 - t_bulk * it, 100.0 * it);
-            double x_no = dxdt * t_b / (E_NO * cool);
-            x_no = x_no / (1.0 + x_no * inv_eq);
+            /* x = a / (E cool), capped: x / (1 + x / x_eq) = a / (E cool + a / x_eq) */
+            const double x_no = a_no / (E_NO * cool + a_no * inv_eq);
             x_sum += dxb[i] * x_no;
         }
         const double dilution = (1.0 + cmb_afr_st / nox_phi_b) / (lam * cmb_afr_st + 1.0);
