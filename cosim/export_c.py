@@ -1,6 +1,13 @@
-"""``python -m cosim export-c``: the imitation network as self-contained C99 source.
+"""``python -m cosim export-c``: the native FMUs' data as self-contained C99 source.
 
-Writes ``imitation_net.h`` and ``imitation_net.c`` for a trained network
+``--what imitation`` (default), ``benchmark`` or ``engine``: the imitation network
+(``imitation_net.h/.c``), the benchmark ECU's calibration (``benchmark_maps.h``, from
+``benchmark_maps.json`` read by the core's own loader) or the plant's parameters and crank-angle
+grid (``engine_params.h``, from ``fmus/engine/params.py`` and the core's ``Grid``). Every file
+names its source and the source's SHA-256 in its header comment; ``python -m cosim build`` runs
+the same export for each native FMU.
+
+The network: ``imitation_net.h`` and ``imitation_net.c`` for a trained network
 (default: the shipped ``controllers_fmu/artifacts/imitation_lstm.safetensors``):
 FC32 - LSTM32 - FC32 - FC3 with its input normalisation, output denormalisation,
 the measurement clipping to the sensors' physical ranges and the command box,
