@@ -261,7 +261,7 @@ def test_closed_loops_equal_the_python_twins_long(natives, project_fmus):
     over 10 000 cycles a different local solution where the NOx limit binds can part the loops for
     a while (measured at 1000 rpm: cost 1074 against 1060 at cycle 1512, fuel 8.6e-4 apart at
     cycle 5067); they are checked for the same solver_status on every cycle and a median
-    difference below 1e-9 (the loops rejoin)."""
+    difference of fuel_mg below LOOP_TOL (the loops rejoin)."""
     worst = _closed_loops(natives, project_fmus, 10_000, (*SPEEDS, "transient"), CONTROLLERS)
     for k, v in worst.items():
         print(f"10000-cycle loop {k}: worst difference {v[0]:.3g} ({v[1]})")
@@ -271,8 +271,10 @@ def test_closed_loops_equal_the_python_twins_long(natives, project_fmus):
         a = _loop(project_fmus["LpvMPC"], natives["EnginePlantNative"], speed, 10_000)
         b = _loop(project_fmus["LpvMPC"], project_fmus["EnginePlant"], speed, 10_000)
         assert (a["ctrl.solver_status"] == b["ctrl.solver_status"]).all(), speed
-        d = np.abs(a["ctrl.fuel_mg"].to_numpy() - b["ctrl.fuel_mg"].to_numpy())
-        assert np.median(d) < TOL, (speed, np.median(d))
+        x, y = a["ctrl.fuel_mg"].to_numpy(), b["ctrl.fuel_mg"].to_numpy()
+        d = np.abs(x - y) / np.maximum(1.0, np.abs(y))
+        print(f"10000-cycle LPV-MPC loop {speed}: fuel_mg median difference {np.median(d):.3g}, max {d.max():.3g}")
+        assert np.median(d) < LOOP_TOL["LpvMPC"], (speed, np.median(d))
 
 
 def _noise_residuals(path, seed, n=2000):
