@@ -6,8 +6,9 @@
 - ``scenariosignals_slave.py``: the signal player of exported SSPs;
 - ``python_runtime.py``: how an FMU records, and its loader asks for, the Python it runs in;
 - ``native/``: ``fmu_loader.c`` (the native binary of every Python-backed FMU: finds its
-  Python, clean exit, forwards every fmi2 function), ``imitation_fmu.c`` (the C FMU of the
-  imitation network), ``fmi2_abi.h`` (the FMI 2.0 types both use).
+  Python, clean exit, forwards every fmi2 function), ``fmi2_cs.c/.h`` (the FMI layer of every
+  native FMU) with its models ``engine_model.c``, ``benchmark_model.c``, ``imitation_model.c``,
+  ``fmi2_abi.h`` (the FMI 2.0 types all use).
 
 ``cosim/build.py`` copies into each FMU exactly the modules it lists (``SPECS``).
 """
