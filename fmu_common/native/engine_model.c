@@ -367,7 +367,8 @@ static Cycle combustion_cycle(double fuel_mg, double soi_deg, double speed_rpm, 
         const double x_n2 = 0.79 * (1.0 - nox_x_o2_b);
         const double k_rate = 6e16 * sqrt(nox_x_o2_b) * x_n2;
         const double m_tot = m_air + m_f;
-        const double inv_mr = 1.0 / (m_tot * R_AIR), inv_ru = 1.0 / (R_U * 1e6);
+        const double inv_mr = 1.0 / (m_tot * R_AIR);
+        const double ln_k_ru = log(k_rate) - 0.5 * log(R_U * 1e6);
         const double k_cool = (g - 1.0) / g * deg_per_s / GRID_STEP_DEG;
         const double k_mix = nox_c_mix_1_s * (speed_rpm / 1500.0) * pow(lam, nox_a_mix_lam);
         const double inv_eq = 1.0 / nox_x_no_eq;
@@ -382,8 +383,9 @@ static Cycle combustion_cycle(double fuel_mg, double soi_deg, double speed_rpm, 
             if (nox_k_dp != 0.0) t_b = t_b + nox_k_dp * (ps - base_dp * GRID_INV_V_G[i]) * 1e-5;
             t_b = fmin(fmax(t_b, 1200.0), 3300.0);
             const double it = 1.0 / t_b;
-            /* exp(-E/T_b) sqrt(c/T_b) T_b with c = p / (R_U 1e6 T_b): sqrt(p / (R_U 1e6)) exp(-E/T_b) */
-            const double a_no = exp(-E_NO * it) * sqrt(ps * inv_ru) * k_rate;
+            /* k exp(-E/T_b) sqrt(c/T_b) T_b with c = p / (R_U 1e6 T_b): k sqrt(p / (R_U 1e6)) exp(-E/T_b),
+             * the square root and k taken into the exponent (ln p is at hand) */
+            const double a_no = exp(-E_NO * it + 0.5 * lnp[i] + ln_k_ru);
             const double t_bulk = ps * GRID_V[i] * inv_mr;
             /* central differences of ln p (one-sided at the ends of the range from i0) */
             const double dlnp = i == i0 ? lnp[i + 1] - lnp[i]
