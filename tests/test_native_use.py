@@ -82,3 +82,20 @@ def test_fuzz(natives, name):
     assert r["cases_run"] == 150
     assert {k: r[k] for k in ZERO} == dict.fromkeys(ZERO, 0), json.dumps(r, indent=1)[:3000]
     assert r["statuses"].get("2", 0) > 10  # the adversarial calls were really rejected (fmi2Discard)
+
+
+def test_without_mingw_the_build_says_so_once_and_ships_linux64_only(tmp_path, monkeypatch, capsys):
+    import shutil as sh
+
+    from cosim import build_native
+
+    real = sh.which
+    monkeypatch.setattr(build_native.shutil, "which", lambda n: None if n == build_native.MINGW else real(n))
+    monkeypatch.setattr(build_native, "_NOTED", [])
+    paths = [build_any(name, tmp_path) for name in ("BenchmarkECUNative", "ImitationMPCNative")]
+    err = capsys.readouterr().err
+    assert err.count(f"{build_native.MINGW} not found") == 1, err
+    for p in paths:
+        names = zipfile.ZipFile(p).namelist()
+        assert not any(n.startswith("binaries/win64/") for n in names) and any(
+            n.startswith("binaries/linux64/") for n in names)
