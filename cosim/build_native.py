@@ -48,7 +48,7 @@ from . import export_c
 REPO = Path(__file__).resolve().parent.parent
 NATIVE_DIR = REPO / "fmu_common" / "native"
 FMI2_HEADER = NATIVE_DIR / "fmi2_abi.h"  #: FMI 2.0 types, shared by all our C code
-LAYER = ("fmi2_cs.c", "fmi2_cs.h")  #: the shared FMI 2.0 CS layer of every native FMU
+LAYER = ("fmi2_cs.c", "fmi2_cs.h", "vec_math.h")  #: the shared FMI 2.0 CS layer of every native FMU (+ array math)
 #: how our C is compiled for linux64 (the native FMUs and the Python FMUs' loader)
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden")
 #: the win64 cross-compiler, and its flags (static: the DLL needs no MinGW runtime beside it)

@@ -16,6 +16,11 @@
  * Python core would loop for ever (a step of more than MAX_SUBSTEPS air-path substeps) this one
  * refuses the step instead.
  *
+ * Speed: the crank-angle loops are written as passes over arrays whose exp and log run four at a
+ * time where the CPU has AVX2 and FMA (vec_math.h, chosen at run time; libm elsewhere), within
+ * 1 ulp of libm's; the Wiebe terms and NO parcels that are exactly 1 or 0 in double precision
+ * are not evaluated.
+ *
  * Noise (parameter noise_on): the same four standard normals per step drive the same terms as in
  * the Python core, but drawn from xoshiro256** (seeded by splitmix64 from `seed`) with the
  * Box-Muller transform, not numpy's PCG64 + ziggurat: noise-on runs agree with the Python plant
@@ -26,6 +31,7 @@
 #include <string.h>
 
 #include "engine_params.h"
+#include "vec_math.h"
 #include "fmi2_cs.h"
 #include "fmu_vars.h"
 
@@ -265,14 +271,26 @@ static double ignition_delay_deg(double p_bar, double t_K, double s_p, double ce
     return (0.36 + 0.22 * s_p) * exp(e_a * (1.0 / (R_U * t) - 1.0 / 17190.0) + pow(21.2 / (p - 12.4), 0.63));
 }
 
-/* The Wiebe term 1 - exp(-6.9 zc^m1) of zc = z / dtheta > 0, as numpy evaluates it elementwise.
- * Beyond `cut` (the argument below -WIEBE_ARG_MAX) the term is 1.0 exactly in double precision
- * (exp(-40) is below half an ulp of 1), so it is not evaluated. */
+/* The Wiebe terms 1 - exp(-6.9 zc^m1) of zc = z / dtheta, as numpy evaluates them elementwise
+ * (exp and log over arrays: vec_math.h). Where the argument is below -WIEBE_ARG_MAX the term is
+ * 1.0 exactly in double precision (exp(-40) is below half an ulp of 1): from the first grid point
+ * where both terms are, xb is constant and dxb exactly 0. */
 #define WIEBE_ARG_MAX 40.0
-static double wiebe(double zc, double m1, int cube, double cut) {
-    if (zc > cut) return 1.0;
-    const double a = -6.9 * (cube ? zc * zc * zc : exp(m1 * log(zc))); /* pow, 40 % faster */
-    return 1.0 - exp(a);
+
+/* a[k] = -6.9 (z[k] c)^m1 for z > 0 (the cube multiplied out; other powers as exp(m1 log)) */
+static void wiebe_arg(const double *z, int n, double c, double m1, double *a, double *tmp) {
+    if (m1 == 3.0) {
+        for (int k = 0; k < n; k++) {
+            const double zc = z[k] * c;
+            a[k] = -6.9 * (zc * zc * zc);
+        }
+        return;
+    }
+    for (int k = 0; k < n; k++) tmp[k] = z[k] * c;
+    vec_log(tmp, tmp, n);
+    for (int k = 0; k < n; k++) tmp[k] *= m1;
+    vec_exp(tmp, a, n);
+    for (int k = 0; k < n; k++) a[k] *= -6.9;
 }
 
 static Cycle combustion_cycle(double fuel_mg, double soi_deg, double speed_rpm, double p_ivc, double t_ivc,
@@ -304,21 +322,34 @@ static Cycle combustion_cycle(double fuel_mg, double soi_deg, double speed_rpm, 
     const double cp_ = 1.0 / dth_p, cd_ = 1.0 / dth_d, mp1 = cmb_m_p + 1.0, md1 = cmb_m_d + 1.0;
     const int p_cube = mp1 == 3.0, d_cube = md1 == 3.0;
     const double cut_p = pow(WIEBE_ARG_MAX / 6.9, 1.0 / mp1), cut_d = pow(WIEBE_ARG_MAX / 6.9, 1.0 / md1);
-    double xb[GRID_N];
-    int i_full = GRID_N; /* from here on both terms are 1.0: xb is constant, dxb exactly 0 */
-    for (int i = 0; i < GRID_N; i++) {
-        const double z = pmax(GRID_THETA[i] - soc, 0.0);
-        if (z == 0.0) {
-            xb[i] = 0.0; /* beta * 0 + (1 - beta) * 0 */
-            continue;
-        }
-        const double zp = z * cp_, zd = z * cd_;
-        xb[i] = beta * wiebe(zp, mp1, p_cube, cut_p) + (1.0 - beta) * wiebe(zd, md1, d_cube, cut_d);
-        if (zp > cut_p && zd > cut_d) {
-            for (int k = i + 1; k < GRID_N; k++) xb[k] = xb[i];
+    /* z > 0 from i_s on; both terms exactly 1 from i_full on (z beyond both cuts) */
+    const double z_full = pmax(cut_p / cp_, cut_d / cd_);
+    double xb[GRID_N], z[GRID_N], ap[GRID_N], ad[GRID_N], tmp[GRID_N];
+    int i_s = 0;
+    while (i_s < GRID_N && !(GRID_THETA[i_s] - soc > 0.0)) xb[i_s++] = 0.0; /* beta * 0 + (1 - beta) * 0 */
+    int i_full = GRID_N;
+    for (int i = i_s; i < GRID_N; i++) {
+        z[i - i_s] = GRID_THETA[i] - soc;
+        if (z[i - i_s] > z_full) {
             i_full = i;
             break;
         }
+    }
+    const int nz = (i_full < GRID_N ? i_full : GRID_N) - i_s;
+    /* each term only up to its own cut: beyond it exp(a) is below half an ulp of 1, taken as 0 */
+    int np_ = 0, nd_ = 0;
+    while (np_ < nz && z[np_] * cp_ <= cut_p) np_++;
+    while (nd_ < nz && z[nd_] * cd_ <= cut_d) nd_++;
+    wiebe_arg(z, np_, cp_, mp1, ap, tmp);
+    wiebe_arg(z, nd_, cd_, md1, ad, tmp);
+    vec_exp(ap, ap, np_);
+    vec_exp(ad, ad, nd_);
+    for (int k = np_; k < nz; k++) ap[k] = 0.0;
+    for (int k = nd_; k < nz; k++) ad[k] = 0.0;
+    for (int k = 0; k < nz; k++) xb[i_s + k] = beta * (1.0 - ap[k]) + (1.0 - beta) * (1.0 - ad[k]);
+    if (i_full < GRID_N) {
+        const double full = beta * 1.0 + (1.0 - beta) * 1.0;
+        for (int i = i_full; i < GRID_N; i++) xb[i] = full;
     }
     const double xb_end = xb[GRID_N - 1];
     double ca50;
@@ -350,9 +381,16 @@ static Cycle combustion_cycle(double fuel_mg, double soi_deg, double speed_rpm, 
     const double q_eff = q_fuel * e_c * (1.0 - cmb_f_ht_ptrace);
     const double scale = (g - 1.0) * q_eff, base = p0 * pow(grid_v0, g);
     double dxb[GRID_N], p[GRID_N], pvg = 0.0, p_max = -HUGE_VAL;
+    /* before SOC xb = 0 and after i_full xb is constant: dxb = 0 there and the running sum stays */
+    const int i_end = i_full < GRID_N ? i_full + 1 : GRID_N;
     for (int i = 0; i < GRID_N; i++) {
-        dxb[i] = i == 0 ? xb[0] : xb[i] - xb[i - 1];
-        pvg += GRID_V_G1[i] * dxb[i];
+        if (i > i_s && i < i_end) {
+            dxb[i] = xb[i] - xb[i - 1];
+            pvg += GRID_V_G1[i] * dxb[i];
+        } else {
+            dxb[i] = i == 0 ? xb[0] : xb[i] - xb[i - 1];
+            if (dxb[i] != 0.0) pvg += GRID_V_G1[i] * dxb[i];
+        }
         p[i] = (pvg * scale + base) * GRID_INV_V_G[i];
         if (p[i] > p_max) p_max = p[i];
     }
@@ -373,24 +411,32 @@ static Cycle combustion_cycle(double fuel_mg, double soi_deg, double speed_rpm, 
         const double k_mix = nox_c_mix_1_s * (speed_rpm / 1500.0) * pow(lam, nox_a_mix_lam);
         const double inv_eq = 1.0 / nox_x_no_eq;
         const double base_dp = p0 * pow(grid_v0, g);
-        double lnp[GRID_N], x_sum = 0.0;
+        double lnp[GRID_N], arg[GRID_N], ex[GRID_N], t_b[GRID_N], x_sum = 0.0; /* t_b: 1 / T_b */
         const int i_lnp = i_last + 1 < GRID_N ? i_last + 1 : GRID_N - 1;
-        for (int i = i0; i <= i_lnp; i++) lnp[i] = log(p[i]);
-        for (int i = i0; i <= i_last; i++) {
-            const double ps = p[i];
-            const double t_u = t_ivc * exp(ku * (lnp[i] - ln_pivc));
-            double t_b = nox_t_b_ref_K + nox_k_tu * (t_u - nox_t_u_ref_K);
-            if (nox_k_dp != 0.0) t_b = t_b + nox_k_dp * (ps - base_dp * GRID_INV_V_G[i]) * 1e-5;
-            t_b = fmin(fmax(t_b, 1200.0), 3300.0);
-            const double it = 1.0 / t_b;
+        const int n = i_last - i0 + 1;
+        vec_log(p + i0, lnp + i0, i_lnp - i0 + 1);
+        for (int k = 0; k < n; k++) arg[k] = ku * (lnp[i0 + k] - ln_pivc);
+        vec_exp(arg, ex, n); /* (p / p_ivc)^((n-1)/n) */
+        for (int k = 0; k < n; k++) {
+            const int i = i0 + k;
+            const double t_u = t_ivc * ex[k];
+            double tb = nox_t_b_ref_K + nox_k_tu * (t_u - nox_t_u_ref_K);
+            if (nox_k_dp != 0.0) tb = tb + nox_k_dp * (p[i] - base_dp * GRID_INV_V_G[i]) * 1e-5;
+            tb = pmin(pmax(tb, 1200.0), 3300.0);
+            t_b[k] = 1.0 / tb; /* kept as 1 / T_b */
             /* k exp(-E/T_b) sqrt(c/T_b) T_b with c = p / (R_U 1e6 T_b): k sqrt(p / (R_U 1e6)) exp(-E/T_b),
              * the square root and k taken into the exponent (ln p is at hand) */
-            const double a_no = exp(-E_NO * it + 0.5 * lnp[i] + ln_k_ru);
-            const double t_bulk = ps * GRID_V[i] * inv_mr;
+            arg[k] = -E_NO * t_b[k] + 0.5 * lnp[i] + ln_k_ru;
+        }
+        vec_exp(arg, ex, n);
+        for (int k = 0; k < n; k++) {
+            const int i = i0 + k;
+            const double a_no = ex[k], it = t_b[k];
+            const double t_bulk = p[i] * GRID_V[i] * inv_mr;
             /* central differences of ln p (one-sided at the ends of the range from i0) */
             const double dlnp = i == i0 ? lnp[i + 1] - lnp[i]
                               : i == GRID_N - 1 ? lnp[i] - lnp[i - 1] : (lnp[i + 1] - lnp[i - 1]) * 0.5;
-            const double cool = fmax(-dlnp, 0.0) * k_cool + k_mix * fmax(1.0 - t_bulk * it, 100.0 * it);
+            const double cool = pmax(-dlnp, 0.0) * k_cool + k_mix * pmax(1.0 - t_bulk * it, 100.0 * it);
             /* x = a / (E cool), capped: x / (1 + x / x_eq) = a / (E cool + a / x_eq) */
             const double x_no = a_no / (E_NO * cool + a_no * inv_eq);
             x_sum += dxb[i] * x_no;
