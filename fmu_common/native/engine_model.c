@@ -184,14 +184,11 @@ static double eta_vol(double p_im, double n_rpm) {
     return air_c_vol1 * sqrt(p_im) + air_c_vol2 * sqrt(n_rpm) + air_c_vol3;
 }
 
-static double intake_temperature(const Engine *e, double p_im, double omega) {
-    const Comp c = compressor(e, p_im, omega);
-    return c.t_c - air_eps_ic * (c.t_c - e->t_amb);
-}
 
-/* Advance the air path over dt_s (AirPath.integrate); x in/out; means: p_im, p_em, W_ei, W_c, W_t, T_em. */
+/* Advance the air path over dt_s (AirPath.integrate); x in/out; means: p_im, p_em, W_ei, W_c, W_t, T_em.
+ * c0: the compressor at the state x (the first substep's, already evaluated by the caller). */
 static void integrate(const Engine *e, double x[5], double u_cmd, double n_rpm, double w_f, double dt_exh_K,
-                      double dt_s, double means[6]) {
+                      double dt_s, const Comp *c0, double means[6]) {
     double p_im = x[0], p_em = x[1], om = x[2], u = x[3];
     const double u_prev = x[4];
     const double nd = pmax((double)air_min_substeps, ceil(dt_s / air_h_max_s - 1e-9));
@@ -204,7 +201,7 @@ static void integrate(const Engine *e, double x[5], double u_cmd, double n_rpm, 
     for (long i = 0; i < n; i++) {
         const double target = t + 0.5 * h < air_delay_vgt_s ? u_prev : u_cmd;
         u += (target - u) * a_u;
-        const Comp c = compressor(e, p_im, om);
+        const Comp c = i == 0 ? *c0 : compressor(e, p_im, om);
         const double t_im = c.t_c - air_eps_ic * (c.t_c - e->t_amb);
         const double ev = eta_vol(p_im, n_rpm);
         const double w_ei = ev * p_im * k_vol / t_im;
@@ -466,7 +463,8 @@ static const char *evaluate(Engine *e, double fuel, double soi, double vgt, doub
                             double out[N_OUT]) {
     if (dt <= 0.0) dt = 120.0 / n;
     const double p_im = e->x[0], p_em = e->x[1];
-    const double t_im = intake_temperature(e, p_im, e->x[2]);
+    const Comp c0 = compressor(e, p_im, e->x[2]); /* AirPath.intake_temperature */
+    const double t_im = c0.t_c - air_eps_ic * (c0.t_c - e->t_amb);
     const double t_ivc = t_im + air_dt_ivc_K;
     const double m_air = eta_vol(p_im, n) * p_im * geo_v_d_cyl_m3 / (R_A * t_im);
     const Cycle cy = combustion_cycle(fuel, soi, n, p_im, t_ivc, m_air);
@@ -474,7 +472,7 @@ static const char *evaluate(Engine *e, double fuel, double soi, double vgt, doub
     const double w_f = fuel * 1e-6 * geo_n_cyl * n / 120.0;
     double means[6];
     if (advance) {
-        integrate(e, e->x, vgt / 100.0, n, w_f, cy.dt_exh, dt, means);
+        integrate(e, e->x, vgt / 100.0, n, w_f, cy.dt_exh, dt, &c0, means);
     } else {
         const double w_ei0 = m_air * geo_n_cyl * n / 120.0;
         means[0] = p_im;
