@@ -9,7 +9,9 @@ twins, on the closed-loop cycles of ``benchmarks/bench_speed.py``, in one run.
    (the measurements) are recorded.
 2. EnginePlantNative's core in a C loop: the model's step function (fmu_common/native/
    engine_model.c, as built into the FMU, ``cc -O2``) over the recorded plant inputs, each call
-   timed with the monotonic clock; the Python core ``EngineModel.step`` over the same inputs.
+   timed with the monotonic clock, in 5 passes (each from the initial state; every pass's median
+   is printed, the figures are those of the pass with the lowest median); the Python core
+   ``EngineModel.step`` over the same inputs.
 3. Through fmpy (setReal, then doStep alone timed, then getReal): EnginePlantNative.fmu and
    EnginePlant.fmu over the plant inputs, BenchmarkECUNative.fmu and BenchmarkECU.fmu over the
    measurements. The FMUs are built when missing (``python -m cosim build``).
@@ -107,8 +109,9 @@ def closed_loop_cycles(n: int, seed: int, speed: float) -> tuple[np.ndarray, np.
     return pin, cin
 
 
-def time_c_core(fmu: Path, pin: np.ndarray, work: Path) -> dict[str, float]:
-    """The native plant's step function in a C loop over ``pin``: per-call wall time [us]."""
+def time_c_core(fmu: Path, pin: np.ndarray, work: Path, passes: int = 5) -> dict[str, float]:
+    """The native plant's step function in a C loop over ``pin``: per-call wall time [us] of the
+    pass (of ``passes``, each over all of ``pin`` from the initial state) with the lowest median."""
     src = work / "src"
     with zipfile.ZipFile(fmu) as z:
         for name in z.namelist():
@@ -120,8 +123,13 @@ def time_c_core(fmu: Path, pin: np.ndarray, work: Path) -> dict[str, float]:
     subprocess.run([c_compiler(), "-std=c99", "-O2", "-I", str(src), "-o", str(exe), str(src / "harness.c"),
                     str(src / "fmi2_cs.c"), str(src / "engine_model.c"), "-lm"], check=True)
     pin.astype(np.float64).tofile(work / "in.bin")
-    subprocess.run([str(exe), str(work / "in.bin"), str(work / "out.bin")], check=True, capture_output=True)
-    return stats(np.fromfile(work / "out.bin", dtype=np.float64) * 1e-3)
+    runs = []
+    for _ in range(passes):  # a pass takes ~50 ms: a burst of other load can take one whole
+        subprocess.run([str(exe), str(work / "in.bin"), str(work / "out.bin")], check=True, capture_output=True)
+        runs.append(stats(np.fromfile(work / "out.bin", dtype=np.float64) * 1e-3))
+    print("EnginePlantNative core (C loop), median of each pass [us]: "
+          + " ".join(f"{r['median']:.2f}" for r in runs))
+    return min(runs, key=lambda r: r["median"])
 
 
 def time_py_core(pin: np.ndarray) -> dict[str, float]:
