@@ -7,7 +7,7 @@
  * x = k ln2 + r and a degree-13 Taylor polynomial of exp(r), |r| <= ln2/2 (truncation below
  * 1e-17), the argument clamped to [-700, 700]; log by fdlibm's e_log.c reduction to
  * [sqrt(2)/2, sqrt(2)) and its minimax polynomial. Both are within 1 ulp of libm's (largest
- * relative differences measured: 4.4e-16 for exp on [-700, 700], 2.2e-16 for log). Elsewhere,
+ * relative differences measured: 2.2e-16 for exp on [-700, 700] and for log on [1e-22, 1e22]). Elsewhere,
  * and for the last n mod 4 values, libm's exp and log.
  */
 #ifndef IMPC_VEC_MATH_H
