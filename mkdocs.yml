@@ -49,6 +49,7 @@ nav:
       - The master and scenarios: master.md
       - Scenario files: scenarios.md
       - Python FMUs on another machine: python-fmus.md
+      - Native FMUs (C, no Python): native-fmus.md
       - Reliability: reliability.md
   - Working on it:
       - Benchmarks: benchmarks.md

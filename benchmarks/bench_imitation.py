@@ -99,7 +99,9 @@ def main(argv: list[str] | None = None) -> int:
     path = args.weights or default_weights_path()
     try:
         arrays, meta = load_weights(path)
-        src = str(path)
+        from cosim.provenance import repo_relative
+
+        src = repo_relative(path)
     except FileNotFoundError:
         torch.manual_seed(0)
         model = im.ImitationNet()

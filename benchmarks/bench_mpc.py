@@ -56,8 +56,10 @@ def load_models(art: Path = ART) -> tuple[object, object, str]:
 
         lpv = SvmLpvModel.load(svm)
         lin = ArxModel.load(arx) if arx.exists() else linearised_model()
-        desc = f"artifact {svm} ({lpv.n_centers} centres)"
-        desc += f", linear: {arx if arx.exists() else 'synthetic linearisation'}"
+        from cosim.provenance import repo_relative
+
+        desc = f"artifact {repo_relative(svm)} ({lpv.n_centers} centres)"
+        desc += f", linear: {repo_relative(arx) if arx.exists() else 'synthetic linearisation'}"
         return lpv, lin, desc
     lpv = SyntheticSvmLpvModel()
     return lpv, linearised_model(), "synthetic SVM-LPV model (1500 centres; artifact not found) + its linearisation"
