@@ -141,7 +141,8 @@ def nrmse_targets(art: Path) -> list[Target]:
     full = json.loads((art / "svm_lpv_full_range.json").read_text())["test_nrmse_free_run_by_set"]["test_2400rpm"]
     ref = json.loads((art / "svm_lpv_1500rpm.json").read_text())["test_nrmse_free_run"]
     return [Target(f"NRMSE {k}: full range at 2400 rpm vs 1500 rpm model at 1500 + 2", float(full[k]),
-                   float(ref[k]) + 2.0, "%", basis="artifact provenance") for k in ("torque_Nm", "p_man_kPa", "nox_ppm")]
+                   float(ref[k]) + 2.0, "%", basis="artifact provenance")
+            for k in ("torque_Nm", "p_man_kPa", "nox_ppm")]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -106,7 +106,8 @@ def main(argv: list[str] | None = None) -> int:
             prob = LpvProblem(X[:-1], U, X[1:], n_centers=m)
             r = optimize_hyperparameters(prob, [(Xv, Uv)], n_trials=a.trials, seed=a.seed)
             per = [h["seconds"] for h in r.history]
-            print(f"BO {a.trials} trials, N={n}, {'dense' if m is None else f'Nystrom M={m}'}: total {r.seconds:.1f} s, "
+            print(f"BO {a.trials} trials, N={n}, {'dense' if m is None else f'Nystrom M={m}'}: "
+                  f"total {r.seconds:.1f} s, "
                   f"per trial median {np.median(per):.3f} s p99 {np.percentile(per, 99):.3f} s; best J {r.value:.3g}"
                   f" at trial {r.model.meta['hyperparameter_search']['best_trial']}")
     if a.artifact:

@@ -73,7 +73,8 @@ class _PurePython:
     def step(self, x: list[float]) -> list[float]:
         act, nh = self.act, self.nh
         xn = [(v - m) / s for v, m, s in zip(x, self.im, self.isd, strict=True)]
-        a1 = [act(sum(w * v for w, v in zip(row, xn, strict=True)) + b) for row, b in zip(self.w1, self.b1, strict=True)]
+        a1 = [act(sum(w * v for w, v in zip(row, xn, strict=True)) + b)
+              for row, b in zip(self.w1, self.b1, strict=True)]
         h = self.h
         z = [
             sum(w * v for w, v in zip(ri, a1, strict=True)) + sum(w * v for w, v in zip(rh, h, strict=True)) + b

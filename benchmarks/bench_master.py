@@ -61,7 +61,8 @@ def run(n: int, seed: int = 1, paths: dict[str, Path] | None = None) -> tuple[fl
     fmu = {k: str(v) for k, v in (paths or {}).items()}
     c0 = time.process_time()
     res = simulate(closed_loop_scenario(fmu.get("BenchmarkECU", "BenchmarkECU"), SPEED_RPM, n, seed=seed,
-                               plant=fmu.get("EnginePlant", "EnginePlant"), name=f"BenchmarkECU_{int(SPEED_RPM)}rpm_seed{seed}"))
+                                        plant=fmu.get("EnginePlant", "EnginePlant"),
+                                        name=f"BenchmarkECU_{int(SPEED_RPM)}rpm_seed{seed}"))
     cpu = time.process_time() - c0
     if not res.ok:
         raise RuntimeError(res.error)

@@ -138,14 +138,17 @@ def main(argv: list[str] | None = None) -> int:
 
     for method in ("newton", "frozen"):
         rep = compare_fast_exact(
-            lpv, lambda x, u: simulate_step(lpv, x, u), refs[: args.exact_cycles], x0, MpcConfig(scheduling_method=method)
+            lpv, lambda x, u: simulate_step(lpv, x, u), refs[: args.exact_cycles], x0,
+            MpcConfig(scheduling_method=method)
         )
         s = rep.summary()
         print(
             f"sub-optimality vs IPOPT ({method}, {int(s['cycles'])} closed-loop cycles): cost gap median "
             f"{s['cost_gap_median']:.3g} max {s['cost_gap_max']:.3g} (relative median {s['rel_gap_median']:.2e}, "
-            f"max {s['rel_gap_max']:.2e}); |du| max FQ {s['du_fuel_mg_max']:.3g} mg, SOI {s['du_soi_deg_max']:.3g} CAD, "
-            f"VGT {s['du_vgt_pct_max']:.3g} %; median FQ {s['du_fuel_mg_median']:.2g} mg, SOI {s['du_soi_deg_median']:.2g} CAD;"
+            f"max {s['rel_gap_max']:.2e}); |du| max FQ {s['du_fuel_mg_max']:.3g} mg, "
+            f"SOI {s['du_soi_deg_max']:.3g} CAD, "
+            f"VGT {s['du_vgt_pct_max']:.3g} %; median FQ {s['du_fuel_mg_median']:.2g} mg, "
+            f"SOI {s['du_soi_deg_median']:.2g} CAD;"
             f" IPOPT failures {int(s['exact_nonzero_status'])}"
         )
     targets = []

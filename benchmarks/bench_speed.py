@@ -238,7 +238,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fmi-cycles", type=int, default=None, help="cycles through FMI (default: all)")
     ap.add_argument("--speed", type=float, default=1500.0, help="engine speed [rpm]")
     ap.add_argument("--seed", type=int, default=20221, help="seed of the torque reference")
-    ap.add_argument("--fmu-dir", type=Path, default=None, help="folder with the FMUs (default: build/fmus, built if needed)")
+    ap.add_argument("--fmu-dir", type=Path, default=None,
+                    help="folder with the FMUs (default: build/fmus, built if needed)")
     ap.add_argument("--check", action="store_true", help="exit 1 when a target is missed")
     ap.add_argument("--json", type=Path, default=None, help="write every figure to this JSON file")
     _report.add_docs_option(ap)
@@ -290,7 +291,8 @@ def main(argv: list[str] | None = None) -> int:
     if cres:
         print(f"  C impc_step via ctypes       {fmt(cres['ctypes'])}")
         print(f"  C impc_step, C loop per call {fmt(cres['c_loop_per_call'])}")
-        print(f"  C impc_step, C loop mean     {cres['c_loop_mean_us']:.3f} us ({cres['c_loop_n']} steps, no clock in the loop)")
+        print(f"  C impc_step, C loop mean     {cres['c_loop_mean_us']:.3f} us "
+              f"({cres['c_loop_n']} steps, no clock in the loop)")
     else:
         print("  C network: no C compiler, skipped")
     print(f"  IPOPT ExactLpvMpc.solve      {fmt(ip['wall'])}")

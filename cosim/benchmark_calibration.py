@@ -414,7 +414,8 @@ def main(argv: list[str] | None = None) -> int:
                                  description="Regenerate the benchmark ECU maps from the plant's steady state "
                                              "(procedure: see the module docstring of cosim.benchmark_calibration)")
     ap.add_argument("--csv", type=Path, default=DEFAULT_CSV, help="production steady points (CSV)")
-    ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"maps file (default {DEFAULT_OUT.relative_to(REPO)})")
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT,
+                    help=f"maps file (default {DEFAULT_OUT.relative_to(REPO)})")
     ap.add_argument("--low-speed", choices=("extrapolate", "hold"), default="extrapolate",
                     help="NOx target below 1500 rpm (default: extrapolate the CSV's speed trend, capped)")
     ap.add_argument("--soi-min", type=float, default=-10.0, help="most advanced SOI searched [CAD aTDC]")

@@ -22,8 +22,8 @@ Sources, each optional (a missing one leaves its committed file as it is and say
 
 ``--run`` runs the compare, the speed sweep and the plant calibration first (the cheap
 computing commands), so ``python -m cosim docs --run`` regenerates everything but the
-trade-off, the SOI sweeps, the reliability summary and the benchmarks in one go. ``--check`` writes nothing and exits 1 when a committed file
-differs from what the sources give.
+trade-off, the SOI sweeps, the reliability summary and the benchmarks in one go.
+``--check`` writes nothing and exits 1 when a committed file differs from what the sources give.
 """
 
 from __future__ import annotations
@@ -349,7 +349,8 @@ def readme_with(readme: str, block: str) -> str:
 
 def render_all(artifacts: Path, compare: Path, sweep: Path, tradeoff: Path, reliability: Path,
                gen_dir: Path, calibration: Path = Path("results/calibration"),
-               maps: Path = Path("results/plant_maps"), say: Callable[[str], None] = print) -> tuple[dict[str, str], dict[str, Path]]:
+               maps: Path = Path("results/plant_maps"), say: Callable[[str], None] = print
+               ) -> tuple[dict[str, str], dict[str, Path]]:
     """Every generated text whose source is present, and the figures to copy (copy -> source)."""
     files = {**render_identification(artifacts), **render_imitation(artifacts),
              **render_benchmark_calibration(artifacts)}

@@ -125,7 +125,8 @@ def shipped_scenarios() -> dict[str, tuple[Scenario, str]]:
             sc = compare_scenario(label, fmu, case, n, controller_parameters=params)
             what = (f"{label} ({fmu}.fmu{''.join(f', {k} = {v}' for k, v in params.items())}) with EnginePlant "
                     f"{case.where}, the comparison's unseen random step torque reference (seed {UNSEEN_SEED})")
-            out[stem] = (replace(sc, description=what), f"the run of {label} on the scenario {case.name} in python -m cosim compare")
+            out[stem] = (replace(sc, description=what),
+                         f"the run of {label} on the scenario {case.name} in python -m cosim compare")
     return out
 
 
@@ -190,7 +191,8 @@ def run_comparison(
         if missing:
             raise bad_value("compare", "--fmu-dir", str(fmu_dir), f"it lacks {', '.join(missing)}")
     runs = {label: (fmu, {}) for label, fmu in controllers.items()} | variants
-    cases = [(Case.constant(s), n_cycles) for s in speeds] + ([(TRANSIENT, transient_cycles)] if transient_cycles else [])
+    cases = ([(Case.constant(s), n_cycles) for s in speeds]
+             + ([(TRANSIENT, transient_cycles)] if transient_cycles else []))
     jobs = [(case, label, compare_scenario(label, paths[fmu], case, n, seed, paths["EnginePlant"], params,
                                            plant_parameters))
             for case, n in cases for label, (fmu, params) in runs.items()
@@ -282,7 +284,8 @@ def nrmse_table(svm: dict[str, float], arx: dict[str, float], headers: tuple[str
                 ) -> list[str]:
     """The model-accuracy table (test NRMSE %, free run, per output) beside the paper's."""
     rows = [{"output": k, "SVM-LPV": svm.get(k, np.nan), headers[0]: PAPER_NRMSE["svm_lpv"][k],
-             "ARX": arx.get(k, np.nan), headers[1]: PAPER_NRMSE["arx"][k]} for k in ("nox_ppm", "torque_Nm", "p_man_kPa")]
+             "ARX": arx.get(k, np.nan), headers[1]: PAPER_NRMSE["arx"][k]}
+            for k in ("nox_ppm", "torque_Nm", "p_man_kPa")]
     df = pd.DataFrame(rows)
     for c in headers:  # the paper's numbers as printed there
         df[c] = df[c].map(str)
@@ -291,7 +294,8 @@ def nrmse_table(svm: dict[str, float], arx: dict[str, float], headers: tuple[str
 
 def accuracy_section(artifact_dir: Path | None = None) -> list[str]:
     """Model and imitation accuracy recorded in the artifacts' provenance, beside the paper's."""
-    art = Path(artifact_dir) if artifact_dir else Path(__file__).resolve().parent.parent / "controllers_fmu" / "artifacts"
+    art = (Path(artifact_dir) if artifact_dir
+           else Path(__file__).resolve().parent.parent / "controllers_fmu" / "artifacts")
     lines: list[str] = []
     try:
         svm = json.loads((art / "svm_lpv_1500rpm.json").read_text())["test_nrmse_free_run"]
@@ -334,7 +338,8 @@ def write_outputs(runs: dict[Case, dict[str, Any]], out: Path, wall_s: float,
             if expert in by and net in by:
                 suffix = "_full_range" if "full" in expert else ""
                 figs.append(six_panel({k: by[k].data for k in (expert, net)},
-                                      out / f"lpvmpc_vs_imitation{suffix}_{tag}.png", f"{expert} and its imitation {where}"))
+                                      out / f"lpvmpc_vs_imitation{suffix}_{tag}.png",
+                                      f"{expert} and its imitation {where}"))
     const = table[table["scenario"] != TRANSIENT.name]
     trans = table[table["scenario"] == TRANSIENT.name]
     show = const[["speed_rpm", "controller", "NOx_pct", "paper_NOx_pct", "FQ_pct", "paper_FQ_pct",

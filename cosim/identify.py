@@ -170,7 +170,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "scheduling vector; models svm_lpv_full_range / arx_full_range (speed-scheduled ARX)")
     ap.add_argument("--eval-speeds", type=float, nargs="+", default=[1200.0, 1500.0, 2000.0, 2400.0],
                     help="--full-range: constant speeds of the unseen evaluation runs")
-    ap.add_argument("--out", default="results/identify", help="output folder (default results/identify, relative to the working directory)")
+    ap.add_argument("--out", default="results/identify",
+                    help="output folder (default results/identify, relative to the working directory)")
     ap.add_argument("--artifacts", default=None, help="model folder (default controllers_fmu/artifacts)")
     ap.add_argument("--data", default=None, help="reuse a data.csv written by an earlier run (skip excitation)")
     ap.add_argument("--quick", action="store_true", help="small fast run (tests): 600/200/200 cycles, 8 trials")
@@ -197,7 +198,8 @@ def _arguments(argv: list[str]) -> argparse.Namespace:
     if a.train_cycles is None:
         a.train_cycles = 6000 if a.full_range else 3000
     if a.quick:
-        a.train_cycles, a.val_cycles, a.test_cycles = min(a.train_cycles, 600), min(a.val_cycles, 200), min(a.test_cycles, 200)
+        a.train_cycles, a.val_cycles, a.test_cycles = (min(a.train_cycles, 600), min(a.val_cycles, 200),
+                                                       min(a.test_cycles, 200))
         a.trials = min(a.trials, 8)
         a.centers = min(a.centers, 80) if a.centers > 0 else 80
     if a.p_index is None:
@@ -227,15 +229,17 @@ def _data(a: argparse.Namespace, out: Path, exo: tuple[str, ...], speed_signal: 
                 log.info("excitation %s: %d cycles, seed %d", k, a.test_cycles, a.seed + 10 + i)
                 runs[k] = excite(a.source, a.test_cycles + a.warmup, a.seed + 10 + i, n_eval, tuple(a.hold))
         pd.concat([r.assign(set=k) for k, r in runs.items()]).to_csv(out / "data.csv", index=False)
-    scenario = {"speed_rpm": provenance["speed_rpm"], "source": a.source, "exogenous": list(exo), "warmup_cycles": a.warmup,
-                "hold_cycles": list(a.hold), "bounds": {k: list(CONSTRAINTS[k]) for k in INPUT_NAMES},
+    scenario = {"speed_rpm": provenance["speed_rpm"], "source": a.source, "exogenous": list(exo),
+                "warmup_cycles": a.warmup, "hold_cycles": list(a.hold),
+                "bounds": {k: list(CONSTRAINTS[k]) for k in INPUT_NAMES},
                 "sets": {k: {"cycles": int(len(runs[k]) - a.warmup), "seed": s} for k, (_, s) in sets.items()},
                 "data_file": repo_relative(a.data or out / "data.csv")}
     if a.source == "fmu" and not a.data:
         from .excitation import excitation_scenario
 
         scenario["master_scenarios"] = {
-            k: excitation_scenario(n + a.warmup, s, float(k.split("_")[1][:-3]) if k.startswith("test_") else a.speed_rpm,
+            k: excitation_scenario(n + a.warmup, s,
+                                   float(k.split("_")[1][:-3]) if k.startswith("test_") else a.speed_rpm,
                                    hold_min=a.hold[0], hold_max=a.hold[1],
                                    speed_signal=None if k.startswith("test_") else speed_signal).to_dict()
             for k, (n, s) in sets.items()}
@@ -399,10 +403,10 @@ def _main(argv: list[str]) -> int:
     arx_1500 = ArxModel(*arx.matrices(np.array([1500.0]))) if a.full_range else arx
     Ab, Bb = arx_in_bar(arx_1500)
     metrics.update({
-        "paper_nrmse_test": PAPER_NRMSE, "hyperparameters": {"gamma": res.gamma, "sigma": res.sigma,
-                                                             "best_J": res.value, "n_trials": a.trials,
-                                                             "objective": a.objective,
-                                                             "best_trial": svm.meta["hyperparameter_search"]["best_trial"]},
+        "paper_nrmse_test": PAPER_NRMSE,
+        "hyperparameters": {"gamma": res.gamma, "sigma": res.sigma, "best_J": res.value, "n_trials": a.trials,
+                            "objective": a.objective,
+                            "best_trial": svm.meta["hyperparameter_search"]["best_trial"]},
         "n_centers": svm.n_centers, "n_train": int(len(x)), "data_ranges": ranges,
         "arx_bar_units": {"A": Ab.tolist(), "B": Bb.tolist(), "c": (np.diag([1, 0.01, 1]) @ arx_1500.c).tolist()},
         "paper_arx_eq18": {"A": PAPER_ARX_A.tolist(), "B": PAPER_ARX_B.tolist()},

@@ -99,4 +99,5 @@ def relative_to_benchmark(m: dict[str, Any], bm: dict[str, Any]) -> dict[str, fl
 
 def format_summary(m: dict[str, Any]) -> str:
     """Human-readable lines of a summary dict."""
-    return "\n".join(f"  {k:{w}s} {v:12.4g}" if isinstance(v, float) else f"  {k:{w}s} {v:>12}" for w in [max(map(len, m), default=0)] for k, v in m.items())
+    return "\n".join(f"  {k:{w}s} {v:12.4g}" if isinstance(v, float) else f"  {k:{w}s} {v:>12}"
+                     for w in [max(map(len, m), default=0)] for k, v in m.items())

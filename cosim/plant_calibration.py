@@ -511,13 +511,15 @@ def format_tables(rows: list[TargetRow], comp: list[tuple], md: bool,
         ]
         for r in rows:
             lines.append(
-                f"{r.quantity:52s} {r.target:>26s} {r.band:>14s} {r.model:9.4g} {r.error:+9.3g} {r.unit:>9s}  {r.status}"
+                f"{r.quantity:52s} {r.target:>26s} {r.band:>14s} {r.model:9.4g} {r.error:+9.3g} "
+                f"{r.unit:>9s}  {r.status}"
             )
         lines += [
             OK_LEGEND,
             "",
             "Production data at ~1500 rpm:",
-            f"{'n':>6s} {'FQ':>6s} {'T data':>8s} {'T model':>8s} {'err':>7s} {'NOx data':>9s} {'NOx mod':>8s} {'err%':>7s}",
+            f"{'n':>6s} {'FQ':>6s} {'T data':>8s} {'T model':>8s} {'err':>7s} "
+            f"{'NOx data':>9s} {'NOx mod':>8s} {'err%':>7s}",
         ]
         for n, f, t, tm, x, xm in comp:
             lines.append(

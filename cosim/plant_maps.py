@@ -309,7 +309,8 @@ def plot_sweeps(sweeps: list[SoiSweep], path: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Write the steady-state maps (CSV + PNG + provenance) into ``--out``."""
     ap = argparse.ArgumentParser(prog="cosim maps", description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=Path("results/plant_maps"), help="output folder (default results/plant_maps, relative to the working directory)")
+    ap.add_argument("--out", type=Path, default=Path("results/plant_maps"),
+                    help="output folder (default results/plant_maps, relative to the working directory)")
     ap.add_argument("--speeds", type=_floats, default=[1200.0, 1500.0], help="rpm, comma-separated")
     ap.add_argument(
         "--vgt", type=_floats, default=[70.0, 85.0, 100.0], help="%% open, comma-separated"

@@ -171,7 +171,8 @@ class Scenario:
     def _check_signal(self, s: SignalSpec, names: list[str]) -> None:
         w, key = self.where, f"signals.{s.name}"
         if s.kind not in SIGNAL_KINDS:
-            raise bad_value(w, f"{key}.kind", s.kind, f"allowed: {', '.join(SIGNAL_KINDS)}{closest(s.kind, list(SIGNAL_KINDS))}")
+            raise bad_value(w, f"{key}.kind", s.kind,
+                            f"allowed: {', '.join(SIGNAL_KINDS)}{closest(s.kind, list(SIGNAL_KINDS))}")
         required, optional = SIGNAL_KINDS[s.kind]
         for a in required:
             if a not in s.args:
@@ -191,7 +192,8 @@ class Scenario:
         for dst in s.to:
             if "." not in dst or dst.split(".", 1)[0] not in names:
                 raise bad_value(w, f"{key}.to", list(s.to),
-                                f"{dst!r} names no FMU instance; allowed: 'instance.variable' with instance one of {names}")
+                                f"{dst!r} names no FMU instance; "
+                                f"allowed: 'instance.variable' with instance one of {names}")
         try:
             x = self.generate(s)
         except (ValueError, OSError, KeyError) as exc:
@@ -398,7 +400,8 @@ def check_names(scenario: Scenario, variables: Mapping[str, Mapping[str, Any]]) 
         for p, v in f.parameters.items():
             key = f"fmus[{i}].parameters.{p}"
             if p not in settable:
-                raise bad_value(w, key, v, f"{f.name} ({Path(f.path).name}) has no parameter {p!r}{closest(p, settable)};"
+                raise bad_value(w, key, v,
+                                f"{f.name} ({Path(f.path).name}) has no parameter {p!r}{closest(p, settable)};"
                                 f" its parameters: {', '.join(names(f.name, ('parameter',)))}")
             t = variables[f.name][p].type
             if not types.get(t, lambda _v: True)(v):
@@ -510,4 +513,5 @@ def torque_reference_warnings(scenario: Scenario, generated: Mapping[str, np.nda
     k = int(np.argmax(ref - tmax))
     return [f"{scenario.where}: signals.torque_ref_Nm asks for more torque than the plant can give in "
             f"{int(over.sum())} of {len(ref)} cycles (up to {ref[k]:.0f} N·m at {speed[k]:.0f} rpm, where the plant's "
-            f"maximum is {tmax[k]:.0f} N·m at {CONSTRAINTS['fuel_mg'][1]:g} mg fuel); the controllers will saturate there"]
+            f"maximum is {tmax[k]:.0f} N·m at {CONSTRAINTS['fuel_mg'][1]:g} mg fuel); "
+            "the controllers will saturate there"]

@@ -49,7 +49,8 @@ def _value(kind: str, v: object) -> str:
 def _component(name: str, fmu: Path, parameters: dict[str, object]) -> str:
     md = read_model_description(str(fmu))
     vars_ = {v.name: v for v in md.modelVariables}
-    conns = [f'          <ssd:Connector name={quoteattr(v.name)} kind="{v.causality}"><ssc:{_TYPES[v.type]}/></ssd:Connector>'
+    conns = [f'          <ssd:Connector name={quoteattr(v.name)} kind="{v.causality}">'
+             f'<ssc:{_TYPES[v.type]}/></ssd:Connector>'
              for v in md.modelVariables if v.causality in ("input", "output")]
     params = []
     for p, val in parameters.items():

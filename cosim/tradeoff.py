@@ -19,7 +19,8 @@ through the executor (local processes by default, ``--executor dask``):
   best fuel per node within the NOx target) at NOx targets of 0.6x to 1.4x the
   production level of the CSV (``ProductionNox``); a scaled target is capped at
   the paper's 500 ppm engine-out limit (which every controller here is held
-  to: the MPCs by their NOx constraint), so the 1.0x maps are the shipped ones. The 1.0x BM is the reference (0 %, 0 %) of every number here.
+  to: the MPCs by their NOx constraint), so the 1.0x maps are the shipped ones.
+  The 1.0x BM is the reference (0 %, 0 %) of every number here.
   Only the test speeds are calibrated (each speed is calibrated independently,
   so these rows equal those of the full map).
 - **Benchmark ECU, production schedule** (the benchmark as it stood in the
@@ -271,8 +272,8 @@ def run_tradeoff(cfg: TradeoffConfig, out: Path, artifacts: Path | None = None, 
     t0 = time.perf_counter()
     bms = calibrated_benchmarks(cfg, out / "bm", command)
     for scale in cfg.nox_scales:
-        points.append(Point(BM_CAL, f"BM, NOx target {_fx(scale)}", str(build_benchmark(out / "bm" / f"nox_{_fx(scale)}")),
-                            nox_scale=scale))
+        points.append(Point(BM_CAL, f"BM, NOx target {_fx(scale)}",
+                            str(build_benchmark(out / "bm" / f"nox_{_fx(scale)}")), nox_scale=scale))
     prod_dir = out / "bm" / "production_schedule"
     production_schedule_maps(bms[1.0], command).save(prod_dir / "benchmark_maps.json")
     points.append(Point(BM_PROD, "BM, production schedule", str(build_benchmark(prod_dir))))
@@ -381,7 +382,8 @@ def summary_lines(points: pd.DataFrame, curves: pd.DataFrame) -> list[str]:
         line = [f"- **{s} rpm**:"]
         if len(c):
             diff = c["LPV-MPC minus LMPC [pp]"]
-            line.append(f"LPV-MPC minus LMPC fuel at equal NOx ({c.NOx_pct.min():+.0f} to {c.NOx_pct.max():+.0f} % NOx): "
+            line.append(f"LPV-MPC minus LMPC fuel at equal NOx "
+                        f"({c.NOx_pct.min():+.0f} to {c.NOx_pct.max():+.0f} % NOx): "
                         f"mean {diff.mean():+.2f} pp, from {diff.min():+.2f} to {diff.max():+.2f};")
         for fam in MPC_FAMILIES:
             g = d[d.family == fam].dropna(subset=["FQ_vs_bm_curve_pp"])
@@ -455,10 +457,12 @@ def plot_tradeoff(points: pd.DataFrame, speed_rpm: int, path: Path) -> Path:
         ax.annotate(f"paper {lab}", (fq, nox), xytext=off, textcoords="offset points", fontsize=7)
         if len(prod):  # the paper's point taken from where its BM stood: our production-schedule BM
             q = prod.iloc[0]
-            xq, yq = ((1 + q.FQ_pct / 100) * (1 + fq / 100) - 1) * 100, ((1 + q.NOx_pct / 100) * (1 + nox / 100) - 1) * 100
+            xq, yq = (((1 + q.FQ_pct / 100) * (1 + fq / 100) - 1) * 100,
+                      ((1 + q.NOx_pct / 100) * (1 + nox / 100) - 1) * 100)
             ax.scatter([xq], [yq], marker="x", s=40, color="0.45", zorder=4)
     if len(prod) and paper:
-        ax.scatter([], [], marker="x", s=40, color="0.45", label="paper's points re-based on the production-schedule BM")
+        ax.scatter([], [], marker="x", s=40, color="0.45",
+                   label="paper's points re-based on the production-schedule BM")
     ax.axhline(0, color="k", lw=0.5)
     ax.axvline(0, color="k", lw=0.5)
     if sc is not None:

@@ -37,7 +37,8 @@ SIGNALS: dict[str, Signal] = {
     for s in [
         # --- actuator commands (plant inputs, controller outputs) ---
         _S("fuel_mg", "mg/cyl/cycle", 0.0, 120.0, "Injected fuel quantity FQ, mg per cylinder per cycle", 30.0),
-        _S("soi_deg_atdc", "CAD aTDC", -30.0, 20.0, "Start of main injection SOI, crank-angle degrees after TDC (negative = before TDC)", 2.0),
+        _S("soi_deg_atdc", "CAD aTDC", -30.0, 20.0,
+           "Start of main injection SOI, crank-angle degrees after TDC (negative = before TDC)", 2.0),
         _S("vgt_pct_open", "%", 0.0, 100.0, "VGT vane position, percent open (100 = fully open, least boost)", 85.0),
         _S("speed_rpm", "rpm", 500.0, 3000.0, "Engine speed, held by the dynamometer", 1500.0),
         # --- plant outputs ---

@@ -118,7 +118,8 @@ def test_built_fmus_carry_exactly_their_modules(project_fmus):
 def test_vendor_imports_renames_project_imports_only():
     text = "from fmu_common.signals import X\nfrom numpy import y\n    from controllers_fmu.mpc import Z\n"
     out = vendor_imports(text, "p_pkg")
-    assert out == "from p_pkg.fmu_common.signals import X\nfrom numpy import y\n    from p_pkg.controllers_fmu.mpc import Z\n"
+    assert out == ("from p_pkg.fmu_common.signals import X\nfrom numpy import y\n"
+                   "    from p_pkg.controllers_fmu.mpc import Z\n")
     with pytest.raises(ValueError, match="import"):
         vendor_imports("import fmus.engine\n", "p_pkg")
 

@@ -167,8 +167,8 @@ def test_fmu_model_and_network_parameters_choose_the_artifact(project_fmus):
     from cosim.master import simulate as run
 
     def go(ctrl, **params):
-        sc = closed_loop_scenario(str(project_fmus[ctrl]), TRANSIENT_SPEED, 200, seed=4, plant=str(project_fmus["EnginePlant"]),
-                         controller_parameters=params)
+        sc = closed_loop_scenario(str(project_fmus[ctrl]), TRANSIENT_SPEED, 200, seed=4,
+                                  plant=str(project_fmus["EnginePlant"]), controller_parameters=params)
         return run(sc)
 
     base = go("LpvMPC")

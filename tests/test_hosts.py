@@ -193,7 +193,8 @@ def test_python_host_without_daqp_refuses_to_instantiate(project_fmus, name):
     assert "daqp" in r.stdout + r.stderr and "requirements.txt" in r.stdout + r.stderr
 
 
-def _moved(unpacked: dict[str, Path], name: str, dest: Path, recorded: str = "/nonexistent/build-machine/bin/python") -> Path:
+def _moved(unpacked: dict[str, Path], name: str, dest: Path,
+           recorded: str = "/nonexistent/build-machine/bin/python") -> Path:
     """A copy of the unpacked FMU whose recorded Python (the build's hint) is ``recorded``."""
     where = dest / f"moved_{name}"
     shutil.copytree(unpacked[name], where)
@@ -344,6 +345,6 @@ def test_loader_source_compiles_cleanly_with_warnings_on(tmp_path):
     src = Path(__file__).parents[1] / "fmu_common" / "native" / "fmu_loader.c"
     for opt in ("-O0", "-O2"):  # -O2 adds the format-truncation checks
         r = subprocess.run([cc, "-std=c99", opt, "-Wall", "-Wextra", "-Werror", "-fPIC", "-shared", f"-I{src.parent}",
-                            "-o", str(tmp_path / "l.so"), str(src), "-ldl", "-lpthread"], capture_output=True, text=True,
-                           env={**os.environ})
+                            "-o", str(tmp_path / "l.so"), str(src), "-ldl", "-lpthread"],
+                           capture_output=True, text=True, env={**os.environ})
         assert r.returncode == 0, (opt, r.stderr)

@@ -71,6 +71,7 @@ def test_printed_table_shows_band_status_and_both_counts(rows):
     for md in (False, True):
         text = pc.format_tables(rows, comp, md=md, tally=tally)
         n_band, n_stated = sum(r.ok for r in rows), sum(r.meets_stated for r in rows)
-        assert f"{n_band}/{len(rows)} targets within the band applied, {n_stated}/{len(rows)} within the stated target" in text
+        assert (f"{n_band}/{len(rows)} targets within the band applied, "
+                f"{n_stated}/{len(rows)} within the stated target") in text
         assert "band applied" in text and "[130, 350]" in text and "BAND ONLY" in text
         assert "Steady states not converged (max_cycles reached): 0 of 0" in text

@@ -127,7 +127,8 @@ def test_identify_records_repository_relative_paths(tmp_path):
     out = tmp_path / "identify"
     assert main(["--quick", "--source", "synthetic", "--trials", "2", "--no-dense-check", "--train-cycles", "200",
                  "--val-cycles", "60", "--test-cycles", "60", "--centers", "30", "--out", str(out)]) == 0
-    for f in (out / "scenario.json", out / "artifacts" / "arx_1500rpm.json", out / "artifacts" / "svm_lpv_1500rpm.json"):
+    for f in (out / "scenario.json", out / "artifacts" / "arx_1500rpm.json",
+              out / "artifacts" / "svm_lpv_1500rpm.json"):
         text = f.read_text()
         assert str(tmp_path) not in text, f
     scen = json.loads((out / "scenario.json").read_text())

@@ -114,7 +114,8 @@ class RbfKernel:
         self._c2u = np.ascontiguousarray(np.vstack([np.ones(c.shape[0])] + [c[:, a] for a in range(n_p)]
                                                    + [c[:, a] * c[:, b] for a, b in pairs]))
         self._pairs = [(1 + n_p + t, int(a), int(b)) for t, (a, b) in enumerate(pairs)]
-        self._pidx_l = [(int(i), float(o), float(sc)) for i, o, sc in zip(self.p_index, self.p_offset, self.p_scale, strict=True)]
+        self._pidx_l = [(int(i), float(o), float(sc))
+                        for i, o, sc in zip(self.p_index, self.p_offset, self.p_scale, strict=True)]
         self._sidx_l = [(a, o, sc) for a, (_i, o, sc) in enumerate(self._pidx_l)]
         inv = 1.0 / self.p_scale
         self._inv_scale = inv

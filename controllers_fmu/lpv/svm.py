@@ -410,7 +410,8 @@ class LpvProblem:
         G = self._solve_dense(sigma, g) if self.dense else self._solve_nystrom(sigma, g)
         WA, WB, Wc = _physical(G, self.sc)
         info = {**self.meta_base, "gamma": g.tolist(), "sigma": sigma,
-                "form": "dense dual" if self.dense else f"Nystrom fixed-size, {self.centers.shape[0]} landmarks (farthest point)",
+                "form": "dense dual" if self.dense
+                else f"Nystrom fixed-size, {self.centers.shape[0]} landmarks (farthest point)",
                 **(meta or {})}
         return SvmLpvModel(self.centers, sigma, self.sc.p_offset, self.sc.p_scale, self.sc.p_index,
                            WA, WB, Wc, info)

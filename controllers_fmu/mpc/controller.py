@@ -260,7 +260,8 @@ class LpvMpc:
         when it raised, failed or returned garbage."""
         try:
             z, fval, flag, lam = self.qp_solver(qp, self._qp_tol)
-            zl = z.tolist() if type(z) is np.ndarray and z.ndim == 1 else np.asarray(z, dtype=float).reshape(-1).tolist()
+            zl = (z.tolist() if type(z) is np.ndarray and z.ndim == 1
+                  else np.asarray(z, dtype=float).reshape(-1).tolist())
             fval = float(fval)
         except Exception:  # noqa: BLE001 - any solver failure -> fallback
             return None, math.nan, None
@@ -287,7 +288,8 @@ class LpvMpc:
                 lam_l = None
         return zl, fval, lam_l
 
-    def _second_order_correction(self, base: tuple[Any, ...], xs_t: list[list[float]], ut: list[float]) -> list[float] | None:
+    def _second_order_correction(self, base: tuple[Any, ...], xs_t: list[list[float]],
+                                 ut: list[float]) -> list[float] | None:
         """Re-solve the QP of the base point with NOx rows shifted by c_i = NOx_i(u_t) - NOx_lin_i(u_t).
 
         Standard SQP second-order correction (Nocedal & Wright, Sec. 18.3) against the Maratos-type

@@ -29,7 +29,9 @@ from .controller import LpvMpc
 class IpoptSettings:
     """IPOPT options of the reference solve."""
 
-    tol: float = 1e-8  #: IPOPT ``tol`` (scaled NLP error) [-]; 1e-10 was not reachable on the shipped model (IPOPT hit its cap on 60 % of cycles)
+    #: IPOPT ``tol`` (scaled NLP error) [-]; 1e-10 was not reachable on the shipped model
+    #: (IPOPT hit its cap on 60 % of cycles)
+    tol: float = 1e-8
     max_iter: int = 1000  #: IPOPT iteration cap [-]
     acceptable_tol: float = 1e-6  #: IPOPT ``acceptable_tol`` [-]
 

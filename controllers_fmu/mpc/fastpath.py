@@ -36,7 +36,8 @@ def add_hessian_term(h: list[float], f3: list[float], const: float, corr: list[f
         return h, f3, const, False
     u0_0, u0_1, u0_2 = u0
     cu = [corr[3 * k] * u0_0 + corr[3 * k + 1] * u0_1 + corr[3 * k + 2] * u0_2 for k in range(3)]
-    return p, [f3[0] - cu[0], f3[1] - cu[1], f3[2] - cu[2]], const + 0.5 * (u0_0 * cu[0] + u0_1 * cu[1] + u0_2 * cu[2]), True
+    return (p, [f3[0] - cu[0], f3[1] - cu[1], f3[2] - cu[2]],
+            const + 0.5 * (u0_0 * cu[0] + u0_1 * cu[1] + u0_2 * cu[2]), True)
 
 
 def _unpack_g(gl: list[float] | None) -> list[float]:
@@ -243,7 +244,8 @@ class ScalarQp:
         return data
 
 
-def mu_weights(xs: list[list[float]], tref: float, wt2: float, wn2: float, lam_rows: list[float] | None, n: int) -> list[tuple[float, float]]:
+def mu_weights(xs: list[list[float]], tref: float, wt2: float, wn2: float, lam_rows: list[float] | None,
+               n: int) -> list[tuple[float, float]]:
     """(mu_T, mu_NOx) per predicted step (see :meth:`.problem.QpBuilder.adjoint_weights`)."""
     out = []
     for i in range(n):

@@ -253,7 +253,8 @@ class QpData:
 
     __slots__ = ("H", "f", "const", "A", "bupper", "blower", "sense")
 
-    def __init__(self, h: np.ndarray, f: np.ndarray, const: float, a: np.ndarray, bu: np.ndarray, bl: np.ndarray) -> None:
+    def __init__(self, h: np.ndarray, f: np.ndarray, const: float, a: np.ndarray, bu: np.ndarray,
+                 bl: np.ndarray) -> None:
         self.H = h
         self.f = f
         self.const = const

@@ -58,7 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-eval", action="store_true", help="skip the closed-loop gap check")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default 1, see TrainConfig)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, default=None, help="folder for data and report (default results/train-imitation/full or /quick, relative to the working directory)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="folder for data and report (default results/train-imitation/full or /quick, "
+                        "relative to the working directory)")
     p.add_argument("--artifacts", type=Path, default=None,
                    help="model folder: the expert's svm_lpv_1500rpm.npz is read from it and "
                         "imitation_lstm.safetensors written to it (default controllers_fmu/artifacts)")

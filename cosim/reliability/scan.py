@@ -34,7 +34,8 @@ def _kw_true(node: ast.Call, name: str) -> bool | None:
     return False
 
 
-def scan_unsafe(roots: tuple[str, ...] = ("fmus", "controllers_fmu", "fmu_common"), base: Path = REPO) -> list[dict[str, Any]]:
+def scan_unsafe(roots: tuple[str, ...] = ("fmus", "controllers_fmu", "fmu_common"),
+                base: Path = REPO) -> list[dict[str, Any]]:
     """Static scan of FMU-side code: pickle-like modules, ``torch.load`` without
     ``weights_only=True``, ``np.load(..., allow_pickle=True)``, ``pandas.read_pickle``,
     ``yaml.load`` / ``yaml.unsafe_load``, ``eval`` / ``exec``. Returns the findings."""
@@ -55,7 +56,8 @@ def scan_unsafe(roots: tuple[str, ...] = ("fmus", "controllers_fmu", "fmu_common
                     last = name.split(".")[-1]
                     if name.endswith("torch.load"):
                         if _kw_true(node, "weights_only") is not True:
-                            found.append({"file": rel, "line": node.lineno, "what": f"{name} without weights_only=True"})
+                            found.append({"file": rel, "line": node.lineno,
+                                          "what": f"{name} without weights_only=True"})
                     elif name in ("np.load", "numpy.load") and _kw_true(node, "allow_pickle") is not False:
                         found.append({"file": rel, "line": node.lineno, "what": f"{name}: allow_pickle not False"})
                     elif last in ("read_pickle", "unsafe_load") or name in ("yaml.load", "eval", "exec"):
@@ -82,7 +84,8 @@ def scan_slave_paths() -> list[dict[str, Any]]:
         for f in sorted((REPO / root).rglob("*_slave.py")):
             src = f.read_text()
             for pat, why in ((r"expanduser|Path\.home\(", "home folder"), (r"os\.environ|getenv", "environment"),
-                             (r"__file__", "__file__-relative path"), (r"[\"']/(?:tmp|home|work|usr)/", "absolute path")):
+                             (r"__file__", "__file__-relative path"),
+                             (r"[\"']/(?:tmp|home|work|usr)/", "absolute path")):
                 if re.search(pat, src):
                     found.append({"file": str(f.relative_to(REPO)), "what": why})
     return found
