@@ -42,7 +42,8 @@ def test_all_native_scenario_file_and_ssp_in_libcosim(natives, tmp_path):
     assert "EnginePlantNative.fmu" in text and "BenchmarkECUNative.fmu" in text
     sc = load_scenario(tmp_path / "native.json")
     ssp = export_ssp(sc, tmp_path / "native.ssp")
-    assert {"resources/EnginePlantNative.fmu", "resources/BenchmarkECUNative.fmu"} <= set(zipfile.ZipFile(ssp).namelist())
+    members = set(zipfile.ZipFile(ssp).namelist())
+    assert {"resources/EnginePlantNative.fmu", "resources/BenchmarkECUNative.fmu"} <= members
     observe = {"plant": ["torque_Nm", "nox_ppm", "p_man_kPa"], "ctrl": ["fuel_mg", "soi_deg_atdc", "vgt_pct_open"]}
     lc = run_in_libcosim(ssp, 150, observe)
     ours = simulate(sc, ordering="jacobi")
