@@ -19,7 +19,7 @@ from fmpy.fmi2 import FMU2Slave
 
 from cosim.build import build_any
 from cosim.master import simulate
-from cosim.scenario import TRANSIENT_SPEED, closed_loop
+from cosim.scenario import TRANSIENT_SPEED, closed_loop_scenario
 from fmu_common.signals import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_INPUTS
 from fmus.engine import PLANT_OUTPUTS
 
@@ -211,7 +211,7 @@ LOOP_TOL = {"LpvMPC": 1e-8}
 
 
 def _loop(ctrl, plant, speed, cycles, seed=21):
-    sc = closed_loop(str(ctrl), TRANSIENT_SPEED if speed == "transient" else speed, cycles, seed=seed,
+    sc = closed_loop_scenario(str(ctrl), TRANSIENT_SPEED if speed == "transient" else speed, cycles, seed=seed,
                      plant=str(plant), plant_parameters={"noise_on": False})
     res = simulate(sc)
     assert res.ok, res.error

@@ -14,7 +14,7 @@ from fmpy import read_model_description
 from cosim import reliability as rel
 from cosim.build import ALL_FMUS, NATIVE, build_any
 from cosim.master import simulate
-from cosim.scenario import closed_loop, load_scenario
+from cosim.scenario import closed_loop_scenario, load_scenario
 from cosim.ssp import export_ssp, run_in_libcosim
 
 NAMES = ("EnginePlantNative", "BenchmarkECUNative", "ImitationMPCNative")
@@ -35,7 +35,7 @@ def test_build_knows_the_native_fmus():
 def test_all_native_scenario_file_and_ssp_in_libcosim(natives, tmp_path):
     """A scenario file naming the native plant and the native BM runs in our master, and its SSP
     runs in libcosim with the same numbers bit for bit (Jacobi order, as libcosim steps)."""
-    sc = closed_loop(str(natives["BenchmarkECUNative"]), 1500.0, 150, seed=7,
+    sc = closed_loop_scenario(str(natives["BenchmarkECUNative"]), 1500.0, 150, seed=7,
                      plant=str(natives["EnginePlantNative"]), plant_parameters={"noise_on": False, "seed": 7})
     sc.write(tmp_path / "native.json")
     text = (tmp_path / "native.json").read_text()
