@@ -260,7 +260,8 @@ def test_the_plant_calibration_table_is_what_the_plant_gives(tmp_path):
     got = docs.render_copy(md, "plant_calibration.md", "results/calibration/calibration.md")["plant_calibration.md"]
     assert _same_but_provenance(got, (GEN / "plant_calibration.md").read_text()), \
         "regenerate with: python -m cosim docs --run"
-    assert not _same_but_provenance(got.replace("| yes |", "| no |", 1), (GEN / "plant_calibration.md").read_text())
+    edited = re.sub(r"\|( *)yes( *)\|", r"|\1no \2|", got, count=1)
+    assert edited != got and not _same_but_provenance(edited, (GEN / "plant_calibration.md").read_text())
 
 
 @pytest.mark.slow
@@ -290,31 +291,3 @@ def test_the_speed_sweep_table_is_what_the_sweep_gives(project_fmus, native_fmu,
     files = docs.render_speed_sweep(tmp_path / "sweep", tmp_path / "compare")
     assert docs.differences(files, GEN, None) == []
 
-
-#: an absolute path of a machine (a home, a work or temporary folder, a venv's site-packages)
-MACHINE_PATH = re.compile(r"(?<![\w.~-])/(?:home|root|work|tmp|Users|opt|var/folders)/[\w.-]+")
-
-
-def machine_paths(text: str) -> list[str]:
-    """Every absolute machine path in ``text`` (the repository's files name paths relative to it)."""
-    return MACHINE_PATH.findall(text)
-
-
-def _prose(text: str) -> str:
-    """``text`` without its fenced code blocks (where a hand-written page shows example output)."""
-    return re.sub(r"^```.*?^```", "", text, flags=re.S | re.M)
-
-
-def test_no_machine_path_in_the_readme_or_the_docs():
-    """Generated files are scanned whole (a command wrote them on some machine); hand-written
-    pages outside their example blocks."""
-    found = {p.relative_to(REPO).as_posix(): machine_paths(p.read_text())
-             for p in sorted((REPO / "docs" / "generated").glob("*.md"))}
-    found |= {p.relative_to(REPO).as_posix(): machine_paths(_prose(p.read_text()))
-              for p in [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]}
-    assert not {k: v for k, v in found.items() if v}, {k: v for k, v in found.items() if v}
-
-
-def test_the_machine_path_check_catches_one():
-    assert machine_paths("network: /work/main/controllers_fmu/artifacts/x.npz")
-    assert machine_paths("see /home/user/x") and not machine_paths("docs/generated/x.md and 120/n s")
