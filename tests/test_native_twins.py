@@ -203,11 +203,15 @@ def test_benchmark_random_steps_equal_the_python_bm(natives, project_fmus, param
 
 SPEEDS = (1000.0, 1500.0, 2000.0, 2400.0)
 CONTROLLERS = ("BenchmarkECU", "LinearMPC", "LpvMPC", "ImitationMPC")
-#: The LPV-MPC's SQP turns a 1-ulp change of one measurement into ~2e-9 in its commands (measured
-#: with two LpvMPC.fmu instances fed the same all-Python loop's measurements, one of them with
-#: torque_Nm moved by one ulp every cycle: fuel_mg apart by 1.9e-9 at 1500 rpm), so no plant that
-#: differs from the Python one in the last bit can hold its loop to 1e-9; its loops are held to 1e-8.
-LOOP_TOL = {"LpvMPC": 1e-8}
+#: The LPV-MPC's SQP amplifies a last-bit change of one measurement: it stops at the first iterate
+#: that passes its first-order test (controllers_fmu.mpc.KKT_TOL), and whether iterate j or j+1 is
+#: the first can flip with one ulp of torque_Nm, where the two lie up to ~1e-4 mg apart in a flat
+#: cost valley with costs equal to ~1e-10 (measured on the cores, two LpvMpc fed one all-Python
+#: 300-cycle loop, one with torque_Nm moved by one ulp: fuel_mg apart by up to 7e-5 at 1000 rpm;
+#: 1.5e-7 with the step-length stop it had before). So no plant that differs from the Python one
+#: in the last bit can hold an LPV-MPC loop to 1e-9; those loops are held to this bound, and the
+#: plant's own equality is checked in the other controllers' loops.
+LOOP_TOL = {"LpvMPC": 2e-4}
 
 
 def _loop(ctrl, plant, speed, cycles, seed=21):
@@ -248,7 +252,7 @@ def test_closed_loops_equal_the_python_twins(natives, project_fmus):
     """300-cycle closed loops at 1000/1500/2000/2400 rpm and on the transient speed scenario: the
     native plant in the loop of each controller, and the native BM with the Python plant, give
     every plant output and every command within 1e-9 of the all-Python loop (the LPV-MPC's loops
-    within 1e-8: see LOOP_TOL)."""
+    within LOOP_TOL: see there)."""
     worst = _closed_loops(natives, project_fmus, 300, (*SPEEDS, "transient"), CONTROLLERS)
     bad = {k: v for k, v in worst.items() if v[0] > LOOP_TOL.get(k[0], TOL)}
     assert not bad, bad
