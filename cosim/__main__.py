@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "compare": ("cosim.experiments", "closed-loop comparison BM/LMPC/LPV-MPC/imitation (the main job)"),
     "tradeoff": ("cosim.tradeoff", "the NOx-fuel trade-off: MPC weight sweeps, BM NOx targets, both benchmarks"),
     "export-c": ("cosim.export_c", "write the imitation network as self-contained C99 (imitation_net.c/.h)"),
+    "export-onnx": ("cosim.export_onnx", "write the imitation network as an ONNX model, checked in onnxruntime"),
     "export-ssp": ("cosim.ssp", "write a scenario as an SSP 1.0 archive (SystemStructure.ssd + FMUs)"),
     "reproduce": ("cosim.reproduce", "the whole paper from scratch, cached by stage"),
     "reliability": ("cosim.reliability", "fuzz, soak, fault and determinism checks of every FMU"),
@@ -41,6 +42,7 @@ EXTRAS: dict[str, str] = {
     "casadi": "reference", "dask": "dask", "distributed": "dask",
     "pytest": "dev", "py": "dev", "ruff": "dev", "fmu_manipulation_toolbox": "dev", "libcosimpy": "dev",
     "mkdocs": "docs", "material": "docs", "pymdownx": "docs",
+    "onnx": "onnx", "onnxruntime": "onnx",
 }
 
 
