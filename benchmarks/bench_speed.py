@@ -12,7 +12,10 @@ through FMI, in one run, with the speed-ups beside the paper's.
    exported C network (``python -m cosim export-c``, compiled with ``cc -O2``) through ctypes
    (the ``impc_step`` call only) and in a C loop (``benchmarks/bench_speed_harness.c``); IPOPT
    (``ExactLpvMpc.solve``, CasADi) on the LPV-MPC's own problems of the first ``--ipopt-cycles``
-   cycles, whose costs against the fast moves' give the exactness figure (relative gap).
+   cycles, whose costs against the fast moves' give the exactness figure (relative gap); the network
+   as ONNX (``python -m cosim export-onnx``, float64) in onnxruntime, one ``InferenceSession.run`` per
+   cycle with the LSTM state fed back (``cosim.export_onnx.OnnxImitation.step``; the bare ``run`` call
+   beside it), skipped when the ``onnx`` extra is missing.
 3. FMI through fmpy: setReal + doStep + getReal of LpvMPC.fmu, ImitationMPC.fmu and
    ImitationMPCNative.fmu (built when missing), doStep alone timed, on the same measurements.
 4. The speed-up of each controller over the LPV-MPC and over IPOPT, at the core and through
@@ -159,6 +162,33 @@ def time_ipopt(model: Any, problems: list[tuple[Any, ...]]) -> dict[str, Any]:
             "gap_median": float(np.median(g)), "n_over_5e-5": int(np.sum(g > 5e-5)), "ipopt_failures": fails}
 
 
+def time_onnx(ms: list[Measurement]) -> dict[str, Any] | None:
+    """The float64 ONNX network in onnxruntime: ``OnnxImitation.step`` (the measurement in, the
+    Command out, as the numpy core's ``step``) and the bare ``session.run`` beside it; None
+    without the ``onnx`` extra."""
+    try:
+        from cosim.export_onnx import OnnxImitation, build_model
+
+        onx = OnnxImitation(build_model(dtype="float64"))
+    except ModuleNotFoundError:
+        return None
+    out = time_core(onx, ms)
+    onx.reset()
+    run, names = onx.session.run, ["command", "h_out", "c_out"]
+    feed = {"measurement": np.zeros((1, 5)), "h_in": onx.h, "c_in": onx.c}
+    data = [np.array([[m.torque_ref_Nm, m.torque_Nm, m.p_man_kPa, m.nox_ppm, m.speed_rpm]]) for m in ms]
+    pc = time.perf_counter_ns
+    wall = np.empty(len(ms))
+    gc.collect()
+    for k, x in enumerate(data):
+        feed["measurement"] = x
+        t0 = pc()
+        _u, feed["h_in"], feed["c_in"] = run(names, feed)
+        wall[k] = pc() - t0
+    out["run_only"] = stats(wall * 1e-3)
+    return out
+
+
 def build_c(work: Path) -> tuple[Path, Path] | None:
     """Export the shipped network as C, compile a shared library and the timing harness."""
     from cosim.build import c_compiler
@@ -260,6 +290,7 @@ def main(argv: list[str] | None = None) -> int:
     res["lpv"] = time_core(LpvMpc(lpv_model, MpcConfig()), ms, record=args.ipopt_cycles)
     problems = res["lpv"].pop("problems")
     res["imitation_numpy"] = time_core(ImitationController(default_weights_path()), ms)
+    res["imitation_onnx"] = time_onnx(ms)
     with tempfile.TemporaryDirectory() as tmp:
         built = build_c(Path(tmp))
         res["imitation_c"] = time_c(*built, rows, Path(tmp)) if built else None
@@ -295,6 +326,12 @@ def main(argv: list[str] | None = None) -> int:
               f"({cres['c_loop_n']} steps, no clock in the loop)")
     else:
         print("  C network: no C compiler, skipped")
+    if ox := res["imitation_onnx"]:
+        print(f"  ONNX OnnxImitation.step      {fmt(ox['wall'])}")
+        print(f"    CPU                        {fmt(ox['cpu'])}")
+        print(f"    session.run alone          {fmt(ox['run_only'])}")
+    else:
+        print("  ONNX network: no onnx/onnxruntime (the 'onnx' extra), skipped")
     print(f"  IPOPT ExactLpvMpc.solve      {fmt(ip['wall'])}")
     print(f"    LpvMpc cost vs IPOPT on the same {ip['wall']['n']} problems: relative gap max {ip['gap_max']:.2e}, "
           f"median {ip['gap_median']:.2e}, min {ip['gap_min']:.2e}; {ip['n_over_5e-5']} cycles over 5e-5; "
@@ -315,6 +352,8 @@ def main(argv: list[str] | None = None) -> int:
         rows_t += [("Imitation, C (ctypes call)", cres["ctypes"]["median"], math.nan),
                    ("Imitation, C (C loop)", cres["c_loop_per_call"]["median"],
                     fmi_med.get("ImitationMPCNative", math.nan))]
+    if ox:
+        rows_t += [("Imitation, ONNX Runtime", ox["wall"]["median"], math.nan)]
     print(f"\nspeed-up at {args.speed:.0f} rpm (medians; paper: the imitation 50x faster than the online "
           "LPV-MPC at 1500 rpm, 77x at 1200 rpm):")
     print(f"  {'controller':28s} {'core [us]':>11s} {'x LPV-MPC':>10s} {'x IPOPT':>9s} | {'FMI doStep [us]':>15s}"
@@ -327,7 +366,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {name:28s} {t:11.2f} {row['core_x_lpv']:10.1f} {row['core_x_ipopt']:9.1f} | {tf:15.2f}"
               f" {row['fmi_x_lpv']:10.1f} {row['fmi_x_ipopt']:9.1f}")
     print("  (IPOPT has no FMU: its FMI figure is its core median plus LpvMPC.fmu's shell overhead, "
-          f"{lpv_shell:.1f} us; the ctypes row has no FMU of its own)")
+          f"{lpv_shell:.1f} us; the ctypes and ONNX rows have no FMU of their own)")
     res["speedup_table"] = table
 
     figures = {"lpv_median": lpv["wall"]["median"], "lpv_p999": lpv["wall"]["p99.9"],
