@@ -261,6 +261,7 @@ class CheckResult:
     max_abs_state: float  #: max |(h, c)_onnx - (h, c)_numpy|
     tolerance: float  #: absolute (float64) or relative (float32) limit on the commands
     clipped_cycles: int  #: cycles where the numpy command sits on a face of the box
+    clipped_per_command: tuple[int, ...] = ()  #: the same per command (fuel_mg, soi_deg_atdc, vgt_pct_open)
 
     @property
     def passed(self) -> bool:
@@ -271,7 +272,8 @@ class CheckResult:
         kind = "absolute" if self.dtype == "float64" else "relative"
         return (f"onnxruntime ({self.dtype}) against the numpy core over {self.steps} closed-loop cycles: "
                 f"commands max abs {self.max_abs_command:.3e}, max rel {self.max_rel_command:.3e}; "
-                f"LSTM state max abs {self.max_abs_state:.3e}; {self.clipped_cycles} cycles on the box; "
+                f"LSTM state max abs {self.max_abs_state:.3e}; {self.clipped_cycles} cycles with a command on the box "
+                f"({', '.join(f'{k} {n}' for k, n in zip(OUTPUT_FEATURES, self.clipped_per_command, strict=True))}); "
                 f"tolerance {self.tolerance:g} {kind}: {'passed' if self.passed else 'FAILED'}")
 
 
@@ -302,9 +304,10 @@ def check_closed_loop(model: Any, weights: str | Path | None = None, steps: int 
     d = np.abs(u_ox - u_np)
     lo = np.array([core.bounds[k][0] for k in OUTPUT_FEATURES])
     hi = np.array([core.bounds[k][1] for k in OUTPUT_FEATURES])
-    on_box = np.any((u_np == lo) | (u_np == hi), axis=1)
+    on_box = (u_np == lo) | (u_np == hi)
     return CheckResult(steps, dtype, float(d.max()), float(np.max(d / np.maximum(np.abs(u_np), 1.0))),
-                       float(s_err.max()), TOLERANCE[dtype], int(on_box.sum()))
+                       float(s_err.max()), TOLERANCE[dtype], int(np.any(on_box, axis=1).sum()),
+                       tuple(int(n) for n in on_box.sum(axis=0)))
 
 
 def main(argv: list[str] | None = None) -> int:
