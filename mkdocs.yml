@@ -40,6 +40,7 @@ nav:
       - The MPCs: mpc.md
       - The MPC's success rule: mpc-success-rule.md
       - The imitation controller: imitation.md
+      - The imitation network as ONNX: onnx.md
   - Results:
       - The paper's table, recomputed: results.md
       - The NOx-fuel trade-off: tradeoff.md
