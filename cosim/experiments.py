@@ -54,6 +54,12 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "LPV-MPC, paper w_fuel=0.06, w_T=1.0": ("LpvMPC", {"w_fuel": 0.06, "w_torque": 1.0}),
     **FULL_RANGE,
 }
+#: Rows on the native FMUs (C, no Python): label -> (controller FMU, plant FMU). Each gives the
+#: numbers of its Python twins' row (the C FMUs equal them: tests/test_native_twins.py); a row whose
+#: FMUs cannot be built here (no C compiler) is left out with a note.
+NATIVE_ROWS: dict[str, tuple[str, str]] = {
+    "BM, all native (C plant + C BM)": ("BenchmarkECUNative", "EnginePlantNative"),
+}
 #: Controllers of the transient speed-and-load table (the C network equals the numpy one).
 TRANSIENT_RUNS: tuple[str, ...] = ("BM", "LMPC", "LPV-MPC", "LPV-MPC (full range)", "Imitative LPV-MPC",
                                    "Imitative LPV-MPC (full range)")
@@ -163,12 +169,16 @@ def run_comparison(
     fmu_dir: Path | None = None,
     variants: dict[str, tuple[str, dict[str, Any]]] | None = None,
     transient_cycles: int = 0,
+    native_rows: dict[str, tuple[str, str]] | None = None,
 ) -> dict[Case, dict[str, Any]]:
     """Run every controller at every speed; return {case: {label: Result}}.
 
     ``transient_cycles > 0`` adds the transient speed-and-load scenario (:data:`TRANSIENT`:
     :data:`cosim.scenario.TRANSIENT_SPEED` and the same random step torque reference) for the
     controllers of :data:`TRANSIENT_RUNS`.
+
+    ``native_rows`` (label -> (controller FMU, plant FMU), e.g. :data:`NATIVE_ROWS`): extra rows
+    on other FMUs than EnginePlant, at the constant speeds; left out where their FMUs are missing.
 
     FMUs come from ``fmu_dir`` when given (``<name>.fmu``), else the project's
     default build (built from the shipped artifacts if needed)."""
@@ -183,19 +193,27 @@ def run_comparison(
             raise bad_value("compare", key, v, f"allowed: an integer >= {low}")
     variants = {} if variants is None else {k: v for k, v in variants.items() if v[0] in controllers.values()}
     names = ["EnginePlant", *controllers.values()]
+    native_rows = dict(native_rows or {})
+    extra = list(dict.fromkeys(n for pair in native_rows.values() for n in pair if n not in names))
     if fmu_dir is None:
-        paths = {k: str(v) for k, v in ensure_built(names).items()}
+        paths = {k: str(v) for k, v in ensure_built(names + extra).items()}
     else:
-        paths = {n: str(Path(fmu_dir) / f"{n}.fmu") for n in names}
-        missing = [Path(p).name for p in paths.values() if not Path(p).exists()]
+        paths = {n: str(Path(fmu_dir) / f"{n}.fmu") for n in names + extra}
+        missing = [Path(paths[n]).name for n in names if not Path(paths[n]).exists()]
         if missing:
             raise bad_value("compare", "--fmu-dir", str(fmu_dir), f"it lacks {', '.join(missing)}")
-    runs = {label: (fmu, {}) for label, fmu in controllers.items()} | variants
+    for label, pair in list(native_rows.items()):
+        if not all(n in paths and Path(paths[n]).exists() for n in pair):
+            print(f"note: the row {label!r} is left out: {' or '.join(pair)}.fmu not built", file=sys.stderr)
+            del native_rows[label]
+    runs = ({label: (fmu, {}, "EnginePlant") for label, fmu in controllers.items()}
+            | {label: (fmu, params, "EnginePlant") for label, (fmu, params) in variants.items()}
+            | {label: (fmu, {}, plant) for label, (fmu, plant) in native_rows.items()})
     cases = ([(Case.constant(s), n_cycles) for s in speeds]
              + ([(TRANSIENT, transient_cycles)] if transient_cycles else []))
-    jobs = [(case, label, compare_scenario(label, paths[fmu], case, n, seed, paths["EnginePlant"], params,
+    jobs = [(case, label, compare_scenario(label, paths[fmu], case, n, seed, paths[plant], params,
                                            plant_parameters))
-            for case, n in cases for label, (fmu, params) in runs.items()
+            for case, n in cases for label, (fmu, params, plant) in runs.items()
             if case.speed_rpm is not None or label in TRANSIENT_RUNS]
     with make_executor(executor, address, max_workers=min(len(jobs), os.cpu_count() or 1)) as ex:
         results = run_scenarios([j[2] for j in jobs], ex, progress)
@@ -397,7 +415,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--artifacts", type=Path, default=None,
                     help="artifact folder whose provenance gives the accuracy tables (default: shipped)")
     ap.add_argument("--no-variants", action="store_true",
-                    help="skip the LPV-MPC runs with the paper's raw w_fuel and the full-range controllers")
+                    help="skip the LPV-MPC runs with the paper's raw w_fuel, the full-range controllers and the "
+                         "rows on the native FMUs")
     ap.add_argument("--transient-cycles", type=int, default=TRANSIENT_CYCLES,
                     help=f"cycles of the transient speed-and-load run (default {TRANSIENT_CYCLES}; 0: skip it)")
     args = ap.parse_args(argv)
@@ -407,7 +426,8 @@ def main(argv: list[str] | None = None) -> int:
         ctrls = {"BM": "BenchmarkECU", **ctrls}
     runs = run_comparison(tuple(args.speeds), ctrls, args.cycles, args.seed, args.executor, args.address,
                           {"noise_on": True, "seed": args.seed} if args.noise else None, True, args.fmu_dir,
-                          None if args.no_variants else VARIANTS, args.transient_cycles)
+                          None if args.no_variants else VARIANTS, args.transient_cycles,
+                          native_rows=None if args.no_variants else NATIVE_ROWS)
     table, timing = write_outputs(runs, args.out, time.perf_counter() - t0, args.artifacts)
     pd.set_option("display.width", 200)
     print(table[["scenario", "controller", "NOx_pct", "paper_NOx_pct", "FQ_pct", "paper_FQ_pct",
