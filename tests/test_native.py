@@ -20,43 +20,70 @@ from cosim.build import c_compiler
 from cosim.export_c import export_c
 from cosim.master import simulate
 from cosim.scenario import closed_loop_scenario
+from tests.test_native_imitation_speed import cpu_has_avx2_fma
+
+#: the builds of the exported network: as shipped (the AVX2 + FMA core where the CPU has both, chosen
+#: at run time) and with the SIMD code compiled out (the generic core: loops vectorised for the
+#: baseline target, libm's exp and tanh), each with every warning an error
+BUILDS = {"dispatch": [], "generic": ["-DIMPC_NO_SIMD"]}
 
 
-@pytest.fixture(scope="module")
-def net_lib(tmp_path_factory):
+@pytest.fixture(scope="module", params=sorted(BUILDS))
+def net_lib(request, tmp_path_factory):
     out = tmp_path_factory.mktemp("impc")
     h, c = export_c(default_weights_path(), out)
-    assert "SHA-256" in h.read_text() and "static const double W1" in c.read_text()
+    assert "SHA-256" in h.read_text() and "static const double W1T" in c.read_text()
+    assert (out / "vec_math.h").is_file()  # the folder compiles on its own
     so = out / "libnet.so"
     subprocess.run([c_compiler(), "-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O2", "-fPIC", "-shared",
-                    "-o", str(so), str(c), "-lm"], check=True)
-    return ctypes.CDLL(str(so))
+                    *BUILDS[request.param], "-o", str(so), str(c), "-lm"], check=True)
+    lib = ctypes.CDLL(str(so))
+    lib.impc_kernel.restype = ctypes.c_char_p
+    want = b"avx2+fma" if request.param == "dispatch" and cpu_has_avx2_fma() else b"generic"
+    assert lib.impc_kernel() == want
+    return lib
 
 
 class _State(ctypes.Structure):
     _fields_ = [("h", ctypes.c_double * 32), ("c", ctypes.c_double * 32)]
 
 
-def test_exported_c_equals_the_numpy_core(net_lib):
-    """Random measurements (incl. far out of range): the C step equals ImitationController.step."""
+def _worst_difference_to_numpy(lib, steps: int) -> float:
+    """Random measurements (incl. far out of range), ``steps`` of them from the zero state: the
+    largest difference of the C step's commands and (h, c) to ImitationController.step's."""
     s = _State()
-    net_lib.impc_reset(ctypes.byref(s))
+    lib.impc_reset(ctypes.byref(s))
     py = ImitationController(default_weights_path())
     rng = np.random.default_rng(1)
     u, y = (ctypes.c_double * 5)(), (ctypes.c_double * 3)()
     worst = 0.0
-    for k in range(5000):
+    for k in range(steps):
         ref, tq, p, nox, n = rng.uniform([0, 0, 80, 0, 900], [420, 420, 260, 1200, 2600])
         if k % 500 == 7:
             tq, nox = 1e5, -50.0  # clipped to the physical ranges by both
         u[:] = [ref, tq, p, nox, n]
-        net_lib.impc_step(ctypes.byref(s), u, y)
+        lib.impc_step(ctypes.byref(s), u, y)
         c = py.step(Measurement(torque_ref_Nm=ref, torque_Nm=tq, p_man_kPa=p, nox_ppm=nox, speed_rpm=n))
+        st = py.get_state()
         worst = max(worst, *(abs(a - b) for a, b in zip(y, (c.fuel_mg, c.soi_deg_atdc, c.vgt_pct_open),
-                                                           strict=True)))
-    assert worst < 1e-10, worst
+                                                           strict=True)),
+                    float(np.max(np.abs(np.asarray(s.h) - st["h"]))), float(np.max(np.abs(np.asarray(s.c) - st["c"]))))
+    return worst
+
+
+def test_exported_c_equals_the_numpy_core(net_lib):
+    """2000 random steps: each build's commands and state equal ImitationController.step's to 1e-9."""
+    worst = _worst_difference_to_numpy(net_lib, 2000)
+    assert worst < 1e-9, worst
     bad = (ctypes.c_double * 32)(*([math.nan] * 32))
-    assert net_lib.impc_set_state(ctypes.byref(s), bad, bad) == -1
+    assert net_lib.impc_set_state(ctypes.byref(_State()), bad, bad) == -1
+
+
+@pytest.mark.slow
+def test_exported_c_equals_the_numpy_core_over_20000_steps(net_lib):
+    worst = _worst_difference_to_numpy(net_lib, 20_000)
+    print(f"{net_lib.impc_kernel().decode()}: largest difference to numpy over 20 000 steps {worst:.3g}")
+    assert worst < 1e-9, worst
 
 
 def test_native_fmu_validates_and_carries_its_sources(native_fmu, project_fmus):

@@ -9,6 +9,16 @@
  * [sqrt(2)/2, sqrt(2)) and its minimax polynomial. Both are within 1 ulp of libm's (largest
  * relative differences measured: 2.2e-16 for exp on [-700, 700] and for log on [1e-22, 1e22]). Elsewhere,
  * and for the last n mod 4 values, libm's exp and log.
+ *
+ * For the imitation network's LSTM gates (static inline: a file that does not call them gets no
+ * warning): vec_sigmoid(x, y, n): y[i] = 1 / (1 + exp(-x[i])), by vec_exp (so within 2 ulp of
+ * that expression in libm; below x = -700, where the value is under 1e-304, exp's clamp gives
+ * 1 / (1 + e^700) where libm gives a subnormal or 0); vec_tanh(x, y, n): y[i] = tanh(x[i]), with
+ * AVX2 and FMA as -sign(x) e / (2 + e), e = expm1(-2|x|) (|x| clamped to 20, where tanh is 1 in
+ * double), expm1 by the reduction of exp and a degree-13 polynomial of expm1(r) with no constant
+ * term (no cancellation near 0, so the value keeps its relative accuracy for tiny x), elsewhere
+ * and for the last n mod 4 values libm's tanh. Both give NaN for NaN, and may work in place
+ * (y == x). Largest relative differences to libm's expressions: tests/test_native_imitation_speed.py.
  */
 #ifndef IMPC_VEC_MATH_H
 #define IMPC_VEC_MATH_H
@@ -108,6 +118,64 @@ static void vec_log(const double *x, double *y, int n) {
     if (vec_have_avx2()) i = vec_log_avx2(x, y, n);
 #endif
     for (; i < n; i++) y[i] = log(x[i]);
+}
+
+#ifdef IMPC_VEC_AVX2
+/* expm1(v) of four values, -40 <= v <= 0: v = k ln2 + r as in vec_exp_avx2, then
+ * expm1(v) = 2^k expm1(r) + (2^k - 1), expm1(r) = r + r^2 (1/2! + r/3! + ... + r^11/13!). */
+__attribute__((target("avx2,fma"))) static inline __m256d vec_expm1_small_avx2(__m256d v) {
+    const __m256d log2e = _mm256_set1_pd(1.4426950408889634), shift = _mm256_set1_pd(6755399441055744.0);
+    const __m256d l2h = _mm256_set1_pd(6.93147180369123816490e-01), l2l = _mm256_set1_pd(1.90821492927058770002e-10);
+    const __m256d t = _mm256_fmadd_pd(v, log2e, shift);
+    const __m256d kd = _mm256_sub_pd(t, shift);
+    const __m256d r = _mm256_fnmadd_pd(kd, l2l, _mm256_fnmadd_pd(kd, l2h, v));
+    static const double inv_fact[12] = {1.0 / 6227020800.0, 1.0 / 479001600.0, 1.0 / 39916800.0, 1.0 / 3628800.0,
+                                        1.0 / 362880.0, 1.0 / 40320.0, 1.0 / 5040.0, 1.0 / 720.0, 1.0 / 120.0,
+                                        1.0 / 24.0, 1.0 / 6.0, 0.5};
+    __m256d p = _mm256_set1_pd(inv_fact[0]);
+    for (int j = 1; j < 12; j++) p = _mm256_fmadd_pd(p, r, _mm256_set1_pd(inv_fact[j]));
+    const __m256d q = _mm256_fmadd_pd(_mm256_mul_pd(r, r), p, r); /* expm1(r) */
+    const __m256i k = _mm256_sub_epi64(_mm256_castpd_si256(t), _mm256_castpd_si256(shift));
+    const __m256d scale = _mm256_castsi256_pd(_mm256_add_epi64(_mm256_slli_epi64(k, 52),
+                                                               _mm256_castpd_si256(_mm256_set1_pd(1.0))));
+    return _mm256_fmadd_pd(scale, q, _mm256_sub_pd(scale, _mm256_set1_pd(1.0)));
+}
+
+__attribute__((target("avx2,fma"))) static inline int vec_tanh_avx2(const double *x, double *y, int n) {
+    const __m256d sign = _mm256_set1_pd(-0.0), m2 = _mm256_set1_pd(-2.0), lo = _mm256_set1_pd(-40.0);
+    const __m256d two = _mm256_set1_pd(2.0);
+    int i = 0;
+    for (; i + 4 <= n; i += 4) {
+        const __m256d v = _mm256_loadu_pd(x + i);
+        const __m256d e = vec_expm1_small_avx2(_mm256_max_pd(_mm256_mul_pd(_mm256_andnot_pd(sign, v), m2), lo));
+        __m256d r = _mm256_andnot_pd(sign, _mm256_div_pd(e, _mm256_add_pd(two, e))); /* tanh |x| */
+        r = _mm256_or_pd(r, _mm256_and_pd(sign, v));
+        _mm256_storeu_pd(y + i, _mm256_blendv_pd(r, v, _mm256_cmp_pd(v, v, _CMP_UNORD_Q)));
+    }
+    return i;
+}
+#endif
+
+static inline void vec_sigmoid(const double *x, double *y, int n) {
+    enum { CHUNK = 64 };
+    double t[CHUNK];
+    for (int i0 = 0; i0 < n; i0 += CHUNK) {
+        const int m = n - i0 < CHUNK ? n - i0 : CHUNK;
+        for (int i = 0; i < m; i++) t[i] = -x[i0 + i];
+        vec_exp(t, t, m);
+        for (int i = 0; i < m; i++) {
+            const double v = x[i0 + i];
+            y[i0 + i] = v == v ? 1.0 / (1.0 + t[i]) : v; /* NaN stays NaN (vec_exp clamps it) */
+        }
+    }
+}
+
+static inline void vec_tanh(const double *x, double *y, int n) {
+    int i = 0;
+#ifdef IMPC_VEC_AVX2
+    if (vec_have_avx2()) i = vec_tanh_avx2(x, y, n);
+#endif
+    for (; i < n; i++) y[i] = tanh(x[i]);
 }
 
 #endif
