@@ -95,13 +95,21 @@ def _rows_per_block(nr: int) -> int:
     return next(b for b in (32, 16, 8, 4, 2, 1) if nr % b == 0)
 
 
+def _blocked(name: str, m: np.ndarray) -> str:
+    """``m`` (rows x inputs) as the C array ``_matvec`` reads: in blocks of ``_rows_per_block`` rows,
+    each block input by input (``name[b * inputs + k][i]`` is the weight of input k in row
+    b * rows_per_block + i), so that a block's weights are one contiguous run in memory."""
+    nr, nk = m.shape
+    rb = _rows_per_block(nr)
+    return _arr(name, m.reshape(nr // rb, rb, nk).transpose(0, 2, 1).reshape(nr // rb * nk, rb))
+
+
 def _matvec(w: str, b: str, x: str, y: str, nk: int, nr: int, relu: bool) -> str:
-    """C statements for ``y[r] = b[r] + sum_k w[k][r] x[k]`` (``w`` stored transposed: one row per
-    input), ``relu`` applied on the way out if asked. Rows go in blocks whose accumulators are
-    scalars of their own, each summing in the order k = 0, 1, ... (no reassociation needed), so
-    that the compiler packs a block's accumulators into vector registers (SLP) at any x86-64
-    target, with no ``-ffast-math``. ``MADD(a, b, c)``: ``a * b + c``, or ``fma`` where it is one
-    instruction."""
+    """C statements for ``y[r] = b[r] + sum_k W[r][k] x[k]``, ``w`` holding W as ``_blocked`` writes
+    it, ``relu`` applied on the way out if asked. Rows go in blocks whose accumulators are scalars
+    of their own, each summing in the order k = 0, 1, ... (no reassociation needed), so that the
+    compiler packs a block's accumulators into vector registers (SLP) at any x86-64 target, with
+    no ``-ffast-math``. ``MADD(a, b, c)``: ``a * b + c``, or ``fma`` where it is one instruction."""
     rb = _rows_per_block(nr)
     acc = [f"q{i}" for i in range(rb)]
     init = ", ".join(f"{a} = {b}[r0 + {i}]" for i, a in enumerate(acc))
@@ -109,10 +117,10 @@ def _matvec(w: str, b: str, x: str, y: str, nk: int, nr: int, relu: bool) -> str
     store = "\n".join(f"        {y}[r0 + {i}] = {a};" for i, a in enumerate(acc))
     # ReLU as a loop of its own: inside the block it would keep the compiler from packing it
     act = f"    for (int r = 0; r < {nr}; r++) {y}[r] = {y}[r] > 0.0 ? {y}[r] : 0.0;\n" if relu else ""
-    return f"""    for (int r0 = 0; r0 < {nr}; r0 += {rb}) {{ /* {y} = {b} + {w}^T {x} */
+    return f"""    for (int r0 = 0; r0 < {nr}; r0 += {rb}) {{ /* {y} = {b} + W {x}, W in {w} */
         double {init};
         for (int k = 0; k < {nk}; k++) {{
-            const double xk = {x}[k], *wk = {w}[k] + r0;
+            const double xk = {x}[k], *wk = {w}[r0 / {rb} * {nk} + k];
 {madd}
         }}
 {store}
@@ -127,15 +135,15 @@ def _core(n: dict[str, object], suffix: str, attr: str) -> str:
     n1, nh, n3 = n["n1"], n["nh"], n["n3"]
     return f"""{attr}static void core_{suffix}(impc_state *s, const double x[5], double out[IMPC_N_OUT]) {{
     double v[N1 + NH], z[4 * NH], sg[3 * NH], g[NH], th[NH], y3[N3], y4[N4];
-{_matvec("W1T", "B1", "x", "v", 5, n1, relu)}{"" if relu else "    vec_tanh(v, v, N1);"}
+{_matvec("W1", "B1", "x", "v", 5, n1, relu)}{"" if relu else "    vec_tanh(v, v, N1);"}
     memcpy(v + N1, s->h, sizeof s->h);
-{_matvec("WGT", "BG", "v", "z", n1 + nh, 4 * nh, False)}    vec_sigmoid(z, sg, 3 * NH); /* i, f, o */
+{_matvec("WG", "BG", "v", "z", n1 + nh, 4 * nh, False)}    vec_sigmoid(z, sg, 3 * NH); /* i, f, o */
     vec_tanh(z + 3 * NH, g, NH);
     for (int j = 0; j < NH; j++) s->c[j] = MADD(sg[NH + j], s->c[j], sg[j] * g[j]); /* f c + i g */
     vec_tanh(s->c, th, NH);
     for (int j = 0; j < NH; j++) s->h[j] = sg[2 * NH + j] * th[j];
-{_matvec("W3T", "B3", "s->h", "y3", nh, n3, relu)}{"" if relu else "    vec_tanh(y3, y3, N3);"}
-{_matvec("W4T", "B4", "y3", "y4", n3, 4, False)}    memcpy(out, y4, IMPC_N_OUT * sizeof *out);
+{_matvec("W3", "B3", "s->h", "y3", nh, n3, relu)}{"" if relu else "    vec_tanh(y3, y3, N3);"}
+{_matvec("W4", "B4", "y3", "y4", n3, 4, False)}    memcpy(out, y4, IMPC_N_OUT * sizeof *out);
 }}
 """
 
@@ -191,9 +199,10 @@ const char *impc_kernel(void);
  * Two builds of the same computation: core_generic, loops in a shape the compiler vectorises at
  * the baseline x86-64 target (SSE2) with libm's exp and tanh (vec_math.h's fallback), and, with
  * GCC or Clang on x86-64, core_avx2 (the same text compiled for AVX2 and FMA, vec_math.h's AVX2
- * exp and tanh), taken when the CPU has both (asked once, at run time). Weights are stored
- * transposed (one row per input) so that every accumulator is a separate scalar: the two builds
- * differ only by rounding (FMA, exp and tanh within a few ulp of libm's). */
+ * exp and tanh), taken when the CPU has both (asked once, at run time). Weights are stored in
+ * blocks of rows, input by input, so that each row sums into a scalar of its own and a block's
+ * weights are one contiguous run: the two builds differ only by rounding (FMA, exp and tanh
+ * within a few ulp of libm's). */
 #include <math.h>
 #include <string.h>
 
@@ -212,14 +221,14 @@ const char *impc_kernel(void);
 #define N3 {n3}
 #define N4 4
 
-/* FC1, input normalisation folded in: W1T[k][j] weight of feature k in unit j */
-{_arr("W1T", n["w1"][:, :5].T)}{_vec("B1", n["w1"][:, 5])}
-/* LSTM gates over [a1, h], rows i, f, o, g: W_ih | W_hh transposed, b_ih + b_hh */
-{_arr("WGT", wg[:, :n1 + nh].T)}{_vec("BG", wg[:, -1])}
+/* FC1, input normalisation folded in (weights in blocks of rows, input by input, then the biases) */
+{_blocked("W1", n["w1"][:, :5])}{_vec("B1", n["w1"][:, 5])}
+/* LSTM gates over [a1, h], rows i, f, o, g: W_ih | W_hh, then b_ih + b_hh */
+{_blocked("WG", wg[:, :n1 + nh])}{_vec("BG", wg[:, -1])}
 /* FC3 over h */
-{_arr("W3T", n["w3"][:, :nh].T)}{_vec("B3", n["w3"][:, nh])}
+{_blocked("W3", n["w3"][:, :nh])}{_vec("B3", n["w3"][:, nh])}
 /* FC4 over y3, output denormalisation folded in, a fourth row of zeros */
-{_arr("W4T", w4[:, :n3].T)}{_vec("B4", w4[:, n3])}
+{_blocked("W4", w4[:, :n3])}{_vec("B4", w4[:, n3])}
 /* physical ranges of the features torque_Nm, torque_error_Nm, nox_ppm, p_man_kPa, speed_rpm */
 {_vec("IN_LO", n["in_lo"])}{_vec("IN_HI", n["in_hi"])}
 /* command box fuel_mg, soi_deg_atdc, vgt_pct_open */

@@ -32,7 +32,7 @@ BUILDS = {"dispatch": [], "generic": ["-DIMPC_NO_SIMD"]}
 def net_lib(request, tmp_path_factory):
     out = tmp_path_factory.mktemp("impc")
     h, c = export_c(default_weights_path(), out)
-    assert "SHA-256" in h.read_text() and "static const double W1T" in c.read_text()
+    assert "SHA-256" in h.read_text() and "static const double WG[" in c.read_text()
     assert (out / "vec_math.h").is_file()  # the folder compiles on its own
     so = out / "libnet.so"
     subprocess.run([c_compiler(), "-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O2", "-fPIC", "-shared",

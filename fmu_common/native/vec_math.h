@@ -11,14 +11,15 @@
  * and for the last n mod 4 values, libm's exp and log.
  *
  * For the imitation network's LSTM gates (static inline: a file that does not call them gets no
- * warning): vec_sigmoid(x, y, n): y[i] = 1 / (1 + exp(-x[i])), by vec_exp (so within 2 ulp of
- * that expression in libm; below x = -700, where the value is under 1e-304, exp's clamp gives
- * 1 / (1 + e^700) where libm gives a subnormal or 0); vec_tanh(x, y, n): y[i] = tanh(x[i]), with
- * AVX2 and FMA as -sign(x) e / (2 + e), e = expm1(-2|x|) (|x| clamped to 20, where tanh is 1 in
- * double), expm1 by the reduction of exp and a degree-13 polynomial of expm1(r) with no constant
- * term (no cancellation near 0, so the value keeps its relative accuracy for tiny x), elsewhere
- * and for the last n mod 4 values libm's tanh. Both give NaN for NaN, and may work in place
- * (y == x). Largest relative differences to libm's expressions: tests/test_native_imitation_speed.py.
+ * warning): vec_sigmoid(x, y, n): y[i] = 1 / (1 + exp(-x[i])), with AVX2 and FMA through the exp
+ * above (so within 2 ulp of that expression in libm; below x = -700, where the value is under
+ * 1e-304, exp's clamp gives 1 / (1 + e^700) where libm gives a subnormal or 0); vec_tanh(x, y, n):
+ * y[i] = tanh(x[i]), with AVX2 and FMA as -sign(x) e / (2 + e), e = expm1(-2|x|) (|x| clamped to
+ * 20, where tanh is 1 in double), expm1 by the reduction of exp and a degree-13 polynomial of
+ * expm1(r) with no constant term (no cancellation near 0: tiny x keep their relative accuracy).
+ * Elsewhere, and for the last n mod 4 values, libm's exp in that expression and libm's tanh. Both
+ * give NaN for NaN and may work in place (y == x); their largest relative differences to libm's
+ * expressions are printed by tests/test_native_imitation_speed.py (a few ulp).
  */
 #ifndef IMPC_VEC_MATH_H
 #define IMPC_VEC_MATH_H
@@ -154,20 +155,34 @@ __attribute__((target("avx2,fma"))) static inline int vec_tanh_avx2(const double
     }
     return i;
 }
+
+/* 1 / (1 + exp(-x)) of the first n - n mod 4 values, through vec_exp_avx2 in chunks; returns how many */
+__attribute__((target("avx2,fma"))) static inline int vec_sigmoid_avx2(const double *x, double *y, int n) {
+    enum { CHUNK = 64 };
+    double t[CHUNK];
+    const __m256d sign = _mm256_set1_pd(-0.0), one = _mm256_set1_pd(1.0);
+    int done = 0;
+    while (n - done >= 4) {
+        const int m = (n - done < CHUNK ? n - done : CHUNK) & ~3;
+        for (int i = 0; i < m; i += 4) _mm256_storeu_pd(t + i, _mm256_xor_pd(_mm256_loadu_pd(x + done + i), sign));
+        vec_exp_avx2(t, t, m);
+        for (int i = 0; i < m; i += 4) { /* NaN stays NaN (vec_exp_avx2 clamps it) */
+            const __m256d v = _mm256_loadu_pd(x + done + i);
+            const __m256d s = _mm256_div_pd(one, _mm256_add_pd(one, _mm256_loadu_pd(t + i)));
+            _mm256_storeu_pd(y + done + i, _mm256_blendv_pd(s, v, _mm256_cmp_pd(v, v, _CMP_UNORD_Q)));
+        }
+        done += m;
+    }
+    return done;
+}
 #endif
 
 static inline void vec_sigmoid(const double *x, double *y, int n) {
-    enum { CHUNK = 64 };
-    double t[CHUNK];
-    for (int i0 = 0; i0 < n; i0 += CHUNK) {
-        const int m = n - i0 < CHUNK ? n - i0 : CHUNK;
-        for (int i = 0; i < m; i++) t[i] = -x[i0 + i];
-        vec_exp(t, t, m);
-        for (int i = 0; i < m; i++) {
-            const double v = x[i0 + i];
-            y[i0 + i] = v == v ? 1.0 / (1.0 + t[i]) : v; /* NaN stays NaN (vec_exp clamps it) */
-        }
-    }
+    int i = 0;
+#ifdef IMPC_VEC_AVX2
+    if (vec_have_avx2()) i = vec_sigmoid_avx2(x, y, n);
+#endif
+    for (; i < n; i++) y[i] = 1.0 / (1.0 + exp(-x[i]));
 }
 
 static inline void vec_tanh(const double *x, double *y, int n) {
