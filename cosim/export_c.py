@@ -14,19 +14,25 @@ the measurement clipping to the sensors' physical ranges and the command box,
 exactly the computation of :class:`controllers_fmu.imitation.ImitationController`
 (``step``). The weights are embedded as ``static const double`` arrays printed
 with 17 significant digits (every float64 round-trips exactly), with the file's
-SHA-256 in a comment. No dynamic allocation, no dependency beyond libm; the
-whole state is a small struct the caller owns (so saving and restoring it is a
-copy). API::
+SHA-256 in a comment. No dynamic allocation, no dependency beyond libm and
+``fmu_common/native/vec_math.h`` (written beside the two files); the whole state
+is a small struct the caller owns (so saving and restoring it is a copy). API::
 
     void impc_reset(impc_state *s);                              zero (h, c)
     void impc_step(impc_state *s, const double in[5], double out[3]);
         in:  torque_ref_Nm, torque_Nm, p_man_kPa, nox_ppm, speed_rpm (finite)
         out: fuel_mg, soi_deg_atdc, vgt_pct_open (clipped to the box)
     int  impc_set_state(impc_state *s, const double h[], const double c[]);
+    const char *impc_kernel(void);          "avx2+fma" or "generic": the core that runs
 
 The folding (normalisation into the first and last layers, biases as an extra
 column, the four LSTM gates as one product over [a1, h, 1]) is computed in
-float64 by numpy, as the Python core does, so both evaluate the same constants.
+float64 by numpy, as the Python core does, so both evaluate the same constants
+(the C starts each product's sum at its bias column). For speed the products are written as
+blocks of rows with one scalar accumulator per row (the compiler vectorises them
+at the baseline target), the weights stored block by block, and the network's
+core is emitted twice: for the baseline target and for AVX2 + FMA, chosen at
+run time (``_matvec``, ``_core``).
 """
 
 from __future__ import annotations

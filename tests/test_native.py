@@ -1,4 +1,4 @@
-"""ImitationMPCNative.fmu (issue 14): the imitation network as C (``python -m cosim export-c``)
+"""ImitationMPCNative.fmu: the imitation network as C (``python -m cosim export-c``)
 inside an FMI 2.0 FMU written in C, equal to the Python ImitationMPC.fmu, in hosts with no Python."""
 
 from __future__ import annotations
