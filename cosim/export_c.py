@@ -14,19 +14,25 @@ the measurement clipping to the sensors' physical ranges and the command box,
 exactly the computation of :class:`controllers_fmu.imitation.ImitationController`
 (``step``). The weights are embedded as ``static const double`` arrays printed
 with 17 significant digits (every float64 round-trips exactly), with the file's
-SHA-256 in a comment. No dynamic allocation, no dependency beyond libm; the
-whole state is a small struct the caller owns (so saving and restoring it is a
-copy). API::
+SHA-256 in a comment. No dynamic allocation, no dependency beyond libm and
+``fmu_common/native/vec_math.h`` (written beside the two files); the whole state
+is a small struct the caller owns (so saving and restoring it is a copy). API::
 
     void impc_reset(impc_state *s);                              zero (h, c)
     void impc_step(impc_state *s, const double in[5], double out[3]);
         in:  torque_ref_Nm, torque_Nm, p_man_kPa, nox_ppm, speed_rpm (finite)
         out: fuel_mg, soi_deg_atdc, vgt_pct_open (clipped to the box)
     int  impc_set_state(impc_state *s, const double h[], const double c[]);
+    const char *impc_kernel(void);          "avx2+fma" or "generic": the core that runs
 
 The folding (normalisation into the first and last layers, biases as an extra
 column, the four LSTM gates as one product over [a1, h, 1]) is computed in
-float64 by numpy, as the Python core does, so both evaluate the same constants.
+float64 by numpy, as the Python core does, so both evaluate the same constants
+(the C starts each product's sum at its bias column). For speed the products are written as
+blocks of rows with one scalar accumulator per row (the compiler vectorises them
+at the baseline target), the weights stored block by block, and the network's
+core is emitted twice: for the baseline target and for AVX2 + FMA, chosen at
+run time (``_matvec``, ``_core``).
 """
 
 from __future__ import annotations
@@ -44,6 +50,7 @@ from fmu_common.signals import CONTROLLER_OUTPUTS as OUTPUTS
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_WEIGHTS = REPO / "controllers_fmu" / "artifacts" / "imitation_lstm.safetensors"
 DEFAULT_MAPS = REPO / "controllers_fmu" / "artifacts" / "benchmark_maps.json"
+VEC_MATH = REPO / "fmu_common" / "native" / "vec_math.h"  #: exp, log, sigmoid, tanh over arrays
 
 
 def folded(path: Path) -> dict[str, object]:
@@ -88,6 +95,65 @@ def _vec(name: str, v: list[float]) -> str:
     return f"static const double {name}[{len(v)}] = {{" + ", ".join(f"{float(x):.17g}" for x in v) + "};\n"
 
 
+def _rows_per_block(nr: int) -> int:
+    """Rows whose accumulators one block keeps in registers: 32 (16 SSE2 or 8 AVX2 registers), or
+    the largest power of two below that divides ``nr``."""
+    return next(b for b in (32, 16, 8, 4, 2, 1) if nr % b == 0)
+
+
+def _blocked(name: str, m: np.ndarray) -> str:
+    """``m`` (rows x inputs) as the C array ``_matvec`` reads: in blocks of ``_rows_per_block`` rows,
+    each block input by input (``name[b * inputs + k][i]`` is the weight of input k in row
+    b * rows_per_block + i), so that a block's weights are one contiguous run in memory."""
+    nr, nk = m.shape
+    rb = _rows_per_block(nr)
+    return _arr(name, m.reshape(nr // rb, rb, nk).transpose(0, 2, 1).reshape(nr // rb * nk, rb))
+
+
+def _matvec(w: str, b: str, x: str, y: str, nk: int, nr: int, relu: bool) -> str:
+    """C statements for ``y[r] = b[r] + sum_k W[r][k] x[k]``, ``w`` holding W as ``_blocked`` writes
+    it, ``relu`` applied on the way out if asked. Rows go in blocks whose accumulators are scalars
+    of their own, each summing in the order k = 0, 1, ... (no reassociation needed), so that the
+    compiler packs a block's accumulators into vector registers (SLP) at any x86-64 target, with
+    no ``-ffast-math``. ``MADD(a, b, c)``: ``a * b + c``, or ``fma`` where it is one instruction."""
+    rb = _rows_per_block(nr)
+    acc = [f"q{i}" for i in range(rb)]
+    init = ", ".join(f"{a} = {b}[r0 + {i}]" for i, a in enumerate(acc))
+    madd = "\n".join(f"            {a} = MADD(wk[{i}], xk, {a});" for i, a in enumerate(acc))
+    store = "\n".join(f"        {y}[r0 + {i}] = {a};" for i, a in enumerate(acc))
+    # ReLU as a loop of its own: inside the block it would keep the compiler from packing it
+    act = f"    for (int r = 0; r < {nr}; r++) {y}[r] = {y}[r] > 0.0 ? {y}[r] : 0.0;\n" if relu else ""
+    return f"""    for (int r0 = 0; r0 < {nr}; r0 += {rb}) {{ /* {y} = {b} + W {x}, W in {w} */
+        double {init};
+        for (int k = 0; k < {nk}; k++) {{
+            const double xk = {x}[k], *wk = {w}[r0 / {rb} * {nk} + k];
+{madd}
+        }}
+{store}
+    }}
+{act}"""
+
+
+def _core(n: dict[str, object], suffix: str, attr: str) -> str:
+    """The network from clipped features to the unclipped command, the state updated, as the C
+    function ``core_<suffix>`` (``attr``: its attributes, e.g. a target)."""
+    relu = n["activation"] == "relu"
+    n1, nh, n3 = n["n1"], n["nh"], n["n3"]
+    return f"""{attr}static void core_{suffix}(impc_state *s, const double x[5], double out[IMPC_N_OUT]) {{
+    double v[N1 + NH], z[4 * NH], sg[3 * NH], g[NH], th[NH], y3[N3], y4[N4];
+{_matvec("W1", "B1", "x", "v", 5, n1, relu)}{"" if relu else "    vec_tanh(v, v, N1);"}
+    memcpy(v + N1, s->h, sizeof s->h);
+{_matvec("WG", "BG", "v", "z", n1 + nh, 4 * nh, False)}    vec_sigmoid(z, sg, 3 * NH); /* i, f, o */
+    vec_tanh(z + 3 * NH, g, NH);
+    for (int j = 0; j < NH; j++) s->c[j] = MADD(sg[NH + j], s->c[j], sg[j] * g[j]); /* f c + i g */
+    vec_tanh(s->c, th, NH);
+    for (int j = 0; j < NH; j++) s->h[j] = sg[2 * NH + j] * th[j];
+{_matvec("W3", "B3", "s->h", "y3", nh, n3, relu)}{"" if relu else "    vec_tanh(y3, y3, N3);"}
+{_matvec("W4", "B4", "y3", "y4", n3, 4, False)}    memcpy(out, y4, IMPC_N_OUT * sizeof *out);
+}}
+"""
+
+
 def render(path: Path) -> tuple[str, str]:
     """(header, source) text for the network in ``path``."""
     n = folded(path)
@@ -98,7 +164,7 @@ def render(path: Path) -> tuple[str, str]:
     header = f"""/* imitation_net.h - the imitative LPV-MPC network as C99 (generated by python -m cosim export-c).
  * Weights: {path.name}, SHA-256 {sha}
  * FC{n1} ({n['activation']}) - LSTM{nh} - FC{n3} ({n['activation']}) - FC3, normalisation folded in.
- * No dynamic allocation; depends on libm only. */
+ * No dynamic allocation; depends on libm and vec_math.h (fmu_common/native, written beside it) only. */
 #ifndef IMPC_IMITATION_NET_H
 #define IMPC_IMITATION_NET_H
 
@@ -125,72 +191,87 @@ void impc_step(impc_state *s, const double in[IMPC_N_IN], double out[IMPC_N_OUT]
 /* Restore a state from two vectors of IMPC_N_HIDDEN values; -1 (state unchanged) if one is not finite. */
 int impc_set_state(impc_state *s, const double h[IMPC_N_HIDDEN], const double c[IMPC_N_HIDDEN]);
 
+/* The code impc_step runs on this CPU: "avx2+fma" (x86-64 with AVX2 and FMA, asked at run time)
+ * or "generic" (C the compiler vectorises for the baseline target, libm's exp and tanh). */
+const char *impc_kernel(void);
+
 #endif
 """
-    act = "relu_" if n["activation"] == "relu" else "tanh"
+    gates = np.r_[0:2 * nh, 3 * nh:4 * nh, 2 * nh:3 * nh]  # PyTorch's i, f, g, o as i, f, o, g
+    wg, w4 = n["wg"][gates], np.vstack([n["w4"], np.zeros((1, n3 + 1))])  # FC4 padded to 4 rows
     src = f"""/* imitation_net.c - generated by python -m cosim export-c from {path.name}
- * (SHA-256 {sha}). Do not edit: regenerate. */
+ * (SHA-256 {sha}). Do not edit: regenerate.
+ *
+ * Two builds of the same computation: core_generic, loops in a shape the compiler vectorises at
+ * the baseline x86-64 target (SSE2) with libm's exp and tanh (vec_math.h's fallback), and, with
+ * GCC or Clang on x86-64, core_avx2 (the same text compiled for AVX2 and FMA, vec_math.h's AVX2
+ * exp and tanh), taken when the CPU has both (asked once, at run time). Weights are stored in
+ * blocks of rows, input by input, so that each row sums into a scalar of its own and a block's
+ * weights are one contiguous run: the two builds differ only by rounding (FMA, exp and tanh
+ * within a few ulp of libm's). */
 #include <math.h>
 #include <string.h>
 
 #include "imitation_net.h"
+#if defined(__GNUC__)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wunused-function" /* vec_math.h's log, which the network does not use */
+#endif
+#include "vec_math.h"
+#if defined(__GNUC__)
+#pragma GCC diagnostic pop
+#endif
 
 #define N1 {n1}
 #define NH {nh}
 #define N3 {n3}
+#define N4 4
 
-/* FC1 over [x, 1]: input normalisation folded in */
-{_arr("W1", n["w1"])}
-/* LSTM gates i, f, g, o over [a1, h, 1]: W_ih | W_hh | b_ih + b_hh */
-{_arr("WG", n["wg"])}
-/* FC3 over [h, 1] */
-{_arr("W3", n["w3"])}
-/* FC4 over [a3, 1]: output denormalisation folded in */
-{_arr("W4", n["w4"])}
+/* FC1, input normalisation folded in (weights in blocks of rows, input by input, then the biases) */
+{_blocked("W1", n["w1"][:, :5])}{_vec("B1", n["w1"][:, 5])}
+/* LSTM gates over [a1, h], rows i, f, o, g: W_ih | W_hh, then b_ih + b_hh */
+{_blocked("WG", wg[:, :n1 + nh])}{_vec("BG", wg[:, -1])}
+/* FC3 over h */
+{_blocked("W3", n["w3"][:, :nh])}{_vec("B3", n["w3"][:, nh])}
+/* FC4 over y3, output denormalisation folded in, a fourth row of zeros */
+{_blocked("W4", w4[:, :n3])}{_vec("B4", w4[:, n3])}
 /* physical ranges of the features torque_Nm, torque_error_Nm, nox_ppm, p_man_kPa, speed_rpm */
 {_vec("IN_LO", n["in_lo"])}{_vec("IN_HI", n["in_hi"])}
 /* command box fuel_mg, soi_deg_atdc, vgt_pct_open */
 {_vec("OUT_LO", n["out_lo"])}{_vec("OUT_HI", n["out_hi"])}
-static double relu_(double v) {{ return v > 0.0 ? v : 0.0; }}
-static double sigmoid(double v) {{ return 1.0 / (1.0 + exp(-v)); }}
 static double clip(double v, double lo, double hi) {{ return v < lo ? lo : (v > hi ? hi : v); }}
+
+#define MADD(a, b, c) ((a) * (b) + (c))
+{_core(n, "generic", "")}#undef MADD
+
+#ifdef IMPC_VEC_AVX2
+#define MADD(a, b, c) fma(a, b, c)
+{_core(n, "avx2", '__attribute__((target("avx2,fma"))) ')}#undef MADD
+#endif
 
 void impc_reset(impc_state *s) {{ memset(s, 0, sizeof *s); }}
 void impc_init(impc_state *s) {{ impc_reset(s); }}
 
+const char *impc_kernel(void) {{
+#ifdef IMPC_VEC_AVX2
+    if (vec_have_avx2()) return "avx2+fma";
+#endif
+    return "generic";
+}}
+
 void impc_step(impc_state *s, const double in[IMPC_N_IN], double out[IMPC_N_OUT]) {{
     const double tq = in[1];
     double x[5] = {{tq, in[0] - tq, in[3], in[2], in[4]}}; /* the network's feature order */
-    double v[N1 + NH + 1], z[4 * NH], a3[N3];
+    double y[IMPC_N_OUT];
     for (int k = 0; k < 5; k++) x[k] = clip(x[k], IN_LO[k], IN_HI[k]);
-    for (int j = 0; j < N1; j++) {{
-        double acc = 0.0;
-        for (int k = 0; k < 5; k++) acc += W1[j][k] * x[k];
-        v[j] = {act}(acc + W1[j][5]);
-    }}
-    memcpy(v + N1, s->h, sizeof s->h);
-    v[N1 + NH] = 1.0;
-    for (int r = 0; r < 4 * NH; r++) {{
-        double acc = 0.0;
-        for (int k = 0; k < N1 + NH + 1; k++) acc += WG[r][k] * v[k];
-        z[r] = acc;
-    }}
-    for (int j = 0; j < NH; j++) {{
-        const double i = sigmoid(z[j]), f = sigmoid(z[NH + j]), g = tanh(z[2 * NH + j]), o = sigmoid(z[3 * NH + j]);
-        s->c[j] = f * s->c[j] + i * g;
-        s->h[j] = o * tanh(s->c[j]);
-    }}
-    for (int j = 0; j < N3; j++) {{
-        double acc = 0.0;
-        for (int k = 0; k < NH; k++) acc += W3[j][k] * s->h[k];
-        a3[j] = {act}(acc + W3[j][NH]);
-    }}
-    for (int m = 0; m < IMPC_N_OUT; m++) {{
-        double acc = 0.0;
-        for (int k = 0; k < N3; k++) acc += W4[m][k] * a3[k];
-        acc += W4[m][N3];
-        out[m] = acc >= OUT_LO[m] ? (acc > OUT_HI[m] ? OUT_HI[m] : acc) : OUT_LO[m]; /* NaN -> lower bound */
-    }}
+#ifdef IMPC_VEC_AVX2
+    if (vec_have_avx2())
+        core_avx2(s, x, y);
+    else
+#endif
+        core_generic(s, x, y);
+    for (int m = 0; m < IMPC_N_OUT; m++)
+        out[m] = y[m] >= OUT_LO[m] ? (y[m] > OUT_HI[m] ? OUT_HI[m] : y[m]) : OUT_LO[m]; /* NaN -> lower bound */
 }}
 
 int impc_set_state(impc_state *s, const double h[IMPC_N_HIDDEN], const double c[IMPC_N_HIDDEN]) {{
@@ -208,6 +289,12 @@ def imitation_sources(weights: Path) -> dict[str, str]:
     """The network of ``weights`` as C: ``imitation_net.h`` and ``imitation_net.c``."""
     header, src = render(Path(weights))
     return {"imitation_net.h": header, "imitation_net.c": src}
+
+
+def imitation_export(weights: Path) -> dict[str, str]:
+    """What ``export-c --what imitation`` writes: the network and the ``vec_math.h`` it includes
+    (the native FMUs' copy, so that the folder compiles on its own)."""
+    return {**imitation_sources(weights), "vec_math.h": VEC_MATH.read_text()}
 
 
 def _c(v: float) -> str:
@@ -319,7 +406,7 @@ def engine_sources() -> dict[str, str]:
 
 
 #: what ``export-c --what`` writes: name -> (generator, default input or None)
-WHAT = {"imitation": (imitation_sources, DEFAULT_WEIGHTS), "benchmark": (benchmark_sources, DEFAULT_MAPS),
+WHAT = {"imitation": (imitation_export, DEFAULT_WEIGHTS), "benchmark": (benchmark_sources, DEFAULT_MAPS),
         "engine": (lambda _path: engine_sources(), None)}
 
 
@@ -335,11 +422,11 @@ def export(what: str = "imitation", source: Path | None = None, out: Path = REPO
 
 
 def export_c(weights: Path = DEFAULT_WEIGHTS, out: Path = REPO / "build" / "imitation_c") -> tuple[Path, Path]:
-    """Write ``imitation_net.h`` and ``imitation_net.c`` into ``out``; return their paths."""
-    header, src = render(Path(weights))
+    """Write ``imitation_net.h``, ``imitation_net.c`` and the ``vec_math.h`` it includes into ``out``;
+    return the paths of the first two."""
     out.mkdir(parents=True, exist_ok=True)
-    (out / "imitation_net.h").write_text(header)
-    (out / "imitation_net.c").write_text(src)
+    for name, text in imitation_export(Path(weights)).items():
+        (out / name).write_text(text)
     return out / "imitation_net.h", out / "imitation_net.c"
 
 
