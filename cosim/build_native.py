@@ -97,6 +97,17 @@ class NativeSpec:
     #: the JSON copied into resources/ (by name, from the twin's files) for the data's provenance
     #: (the benchmark's is its maps file itself, so tools read its command box from there), if any
     provenance: str | None = None
+    #: further C files of fmu_common/native the model is compiled with (a folder name: its files, kept in
+    #: that folder under sources/ and not compiled on their own: a vendored library a model #includes)
+    extra: tuple[str, ...] = ()
+    #: the values each String variable may take ({name: choices}; see :func:`vars_header`)
+    choices: tuple[tuple[str, tuple[str, ...]], ...] = ()
+
+
+#: the MPC FMUs' C: the core, the QP call, the vendored daqp (see fmu_common/native/daqp/VERSION)
+_MPC_C = ("mpc_core.c", "mpc_core.h", "mpc_qp.c", "mpc_qp.h", "daqp")
+#: scheduling_method of the MPC FMUs (controllers_fmu/mpc/fmu_parameters.py), the default first
+_METHODS = ("scheduling_method", ("newton", "frozen", "gauss_newton"))
 
 
 NATIVE_SPECS: dict[str, NativeSpec] = {
@@ -117,6 +128,18 @@ NATIVE_SPECS: dict[str, NativeSpec] = {
                    lambda f: export_c.engine_sources(),
                    "Cummins QSB4.5 160 diesel in C, no Python needed: mean-value air path with VGT, per-cycle "
                    "combustion and thermal NOx; one doStep = one engine cycle (120/n s)"),
+        NativeSpec("LinearMPCNative", "LinearMPC", "mpc_model.c",
+                   lambda f: export_c.arx_sources(f["arx_1500rpm.npz"]),
+                   "Linear MPC on the ARX model (paper Sec. 5, eq. 18) in C, no Python needed; QPs by the "
+                   "vendored daqp; one doStep = one engine cycle",
+                   data=("arx_1500rpm.npz",), provenance="arx_1500rpm.json", extra=_MPC_C, choices=(_METHODS,)),
+        NativeSpec("LpvMPCNative", "LpvMPC", "mpc_model.c",
+                   lambda f: export_c.lpv_sources(f["svm_lpv_1500rpm.npz"], (f["svm_lpv_full_range.npz"],)),
+                   "LPV-MPC on the SVM-LPV model (paper Sec. 5) in C, no Python needed: SQP with the Newton "
+                   "step, QPs by the vendored daqp; one doStep = one engine cycle",
+                   data=("svm_lpv_1500rpm.npz", "svm_lpv_full_range.npz"), provenance="svm_lpv_1500rpm.json",
+                   extra=_MPC_C,
+                   choices=(_METHODS, ("model", ("svm_lpv_1500rpm", "svm_lpv_full_range")))),
     ]
 }
 
@@ -155,30 +178,45 @@ def _drop(md: ET.Element, names: tuple[str, ...]) -> None:
         mv.remove(v)
 
 
-_TYPES = {"Real": "FMU_REAL", "Integer": "FMU_INTEGER", "Boolean": "FMU_BOOLEAN"}
+_TYPES = {"Real": "FMU_REAL", "Integer": "FMU_INTEGER", "Boolean": "FMU_BOOLEAN", "String": "FMU_STRING"}
 _CAUSALITIES = {"input": "FMU_INPUT", "output": "FMU_OUTPUT", "parameter": "FMU_PARAMETER", "local": "FMU_LOCAL"}
 
 
-def vars_header(md: ET.Element, guid: str) -> str:
-    """``fmu_vars.h``: the variable table of the FMU (``FMU_VARS``, one ``VR_<name>`` per variable)."""
+def vars_header(md: ET.Element, guid: str, choices: dict[str, tuple[str, ...]] | None = None) -> str:
+    """``fmu_vars.h``: the variable table of the FMU (``FMU_VARS``, one ``VR_<name>`` per variable).
+
+    A String variable takes one of ``choices[name]`` (its value is held as the index; ``VR_<name>_<CHOICE>``
+    names each index); its start value must be one of them."""
+    choices = choices or {}
     svs = md.find("ModelVariables").findall("ScalarVariable")
     if [int(v.get("valueReference")) for v in svs] != list(range(len(svs))):
         raise ValueError("the native layer expects value references 0..n-1 in order")
-    rows, vrs = [], []
+    rows, vrs, lists = [], [], []
     for i, v in enumerate(svs):
+        name = v.get("name")
         kind = next((t for t in _TYPES if v.find(t) is not None), None)
         if kind is None:
-            raise ValueError(f"variable {v.get('name')}: only Real, Integer and Boolean are supported")
+            raise ValueError(f"variable {name}: only Real, Integer, Boolean and String are supported")
         start = v.find(kind).get("start", "0")
-        value = {"true": 1.0, "false": 0.0}.get(start, None)
-        value = float(start) if value is None else value
-        rows.append(f'    {{"{v.get("name")}", {_TYPES[kind]}, {_CAUSALITIES[v.get("causality", "local")]}, '
-                    f"{value!r}}},")
-        vrs.append(f"#define VR_{v.get('name')} {i}u")
+        extra = ""
+        if kind == "String":
+            opts = choices.get(name)
+            if not opts or start not in opts:
+                raise ValueError(f"String variable {name}: start {start!r} not among its choices {opts}")
+            lists.append(f"static const char *const CHOICES_{name}[] = {{"
+                         + ", ".join(f'"{o}"' for o in opts) + ", NULL};")
+            vrs += [f"#define VR_{name}_{re.sub(r'[^0-9A-Za-z]', '_', o).upper()} {k}" for k, o in enumerate(opts)]
+            value, extra = float(opts.index(start)), f", CHOICES_{name}"
+        else:
+            value = {"true": 1.0, "false": 0.0}.get(start, None)
+            value = float(start) if value is None else value
+        rows.append(f'    {{"{name}", {_TYPES[kind]}, {_CAUSALITIES[v.get("causality", "local")]}, '
+                    f"{value!r}{extra}}},")
+        vrs.append(f"#define VR_{name} {i}u")
     return "\n".join([
         f"/* fmu_vars.h - generated by python -m cosim build from {md.get('modelName')}'s variables */",
-        "#ifndef IMPC_FMU_VARS_H", "#define IMPC_FMU_VARS_H", '#include "fmi2_cs.h"',
-        f'#define FMU_GUID "{guid}"', f"#define FMU_N_VARS {len(svs)}u", *vrs,
+        "#ifndef IMPC_FMU_VARS_H", "#define IMPC_FMU_VARS_H", "#include <stddef.h>", '#include "fmi2_cs.h"',
+        f'#define FMU_GUID "{guid}"', f"#define FMU_N_VARS {len(svs)}u", *vrs, *lists,
         "static const FmuVar FMU_VARS[FMU_N_VARS] = {", *rows, "};", "#endif", ""])
 
 
@@ -242,9 +280,16 @@ def build_native_fmu(spec: NativeSpec, twin: Twin, dest: Path, force: bool = Fal
     if missing:
         raise FileNotFoundError(f"cannot build {spec.name}.fmu: its twin {spec.twin} has no {missing}")
     layer = [NATIVE_DIR / f for f in (*LAYER, spec.model)] + [FMI2_HEADER]
+    nested: dict[str, Path] = {}  # sources/<folder>/<file> of a vendored library
+    for e in spec.extra:
+        p = NATIVE_DIR / e
+        if p.is_dir():
+            nested.update({f"{e}/{f.name}": f for f in sorted(p.iterdir()) if f.is_file()})
+        else:
+            layer.append(p)
     h = hashlib.sha256(repr((spec.name, spec.twin, spec.data, spec.drop, spec.description, cc, CFLAGS,
                              mingw, WIN_CFLAGS)).encode())
-    for f in (*twin.inputs, *layer, Path(__file__), Path(export_c.__file__)):
+    for f in (*twin.inputs, *layer, *nested.values(), Path(__file__), Path(export_c.__file__)):
         h.update(f.name.encode() + (f.read_bytes() if f.exists() else b"<missing>"))
     digest = h.hexdigest()
     dest = Path(dest)
@@ -259,14 +304,17 @@ def build_native_fmu(spec: NativeSpec, twin: Twin, dest: Path, force: bool = Fal
     guid = str(uuid.uuid5(uuid.NAMESPACE_URL, f"impc:{spec.name}:{digest}"))
     md = _twin_description(twin)
     _drop(md, spec.drop)
-    files = {"fmu_vars.h": vars_header(md, guid), **spec.generate(by_name)}
+    files = {"fmu_vars.h": vars_header(md, guid, dict(spec.choices)), **spec.generate(by_name)}
     for f in layer:
         files[f.name] = f.read_text()
-    sources = [s for s in files if s.endswith(".c")]
+    for n, f in nested.items():
+        files[n] = f.read_text()
+    sources = [s for s in files if s.endswith(".c") and "/" not in s]
     sources = ["fmi2_cs.c", spec.model, *sorted(s for s in sources if s not in ("fmi2_cs.c", spec.model))]
     with tempfile.TemporaryDirectory(prefix="build_native_") as tmp:
         t = Path(tmp)
         for n, text in files.items():
+            (t / n).parent.mkdir(parents=True, exist_ok=True)
             (t / n).write_text(text)
         srcs = [str(t / s) for s in sources]
         _compile([cc, *CFLAGS, "-o", str(t / f"{spec.name}.so"), *srcs, "-lm"], f"{spec.name}.fmu (linux64)")

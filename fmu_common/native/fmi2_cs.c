@@ -185,7 +185,7 @@ EXPORT fmi2Status fmi2Reset(fmi2Component c) {
 }
 
 /* ------------------------------------------------------------------ values */
-static const char *const TYPE_NAME[] = {"Real", "Integer", "Boolean"};
+static const char *const TYPE_NAME[] = {"Real", "Integer", "Boolean", "String"};
 
 /* Can vr be accessed as type? If not, log why (the value is ignored: fmi2Warning). */
 static int access_ok(const FmuInstance *in, fmi2ValueReference vr, FmuType type, int set, fmi2Status *st) {
@@ -260,21 +260,31 @@ EXPORT fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[],
 }
 
 EXPORT fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]) {
-    (void)vr;
     if (!c) return fmi2Error;
-    for (size_t i = 0; i < n; i++) v[i] = "";
-    if (n == 0) return fmi2OK;
-    ERR((FmuInstance *)c, "this FMU has no String variables: %lu value reference(s) ignored", (unsigned long)n);
-    return fmi2Warning;
+    FmuInstance *in = c;
+    fmi2Status st = fmi2OK;
+    const double *vals = VALS(in);
+    for (size_t i = 0; i < n; i++) {
+        v[i] = "";
+        if (access_ok(in, vr[i], FMU_STRING, 0, &st) && vals[vr[i]] >= 0.0)
+            v[i] = FMU_MODEL.vars[vr[i]].choices[(int)vals[vr[i]]];
+    }
+    return st;
 }
 
 EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]) {
-    (void)vr;
-    (void)v;
     if (!c) return fmi2Error;
-    if (n == 0) return fmi2OK;
-    ERR((FmuInstance *)c, "this FMU has no String variables: %lu value reference(s) ignored", (unsigned long)n);
-    return fmi2Warning;
+    FmuInstance *in = c;
+    fmi2Status st = fmi2OK;
+    double *vals = VALS(in);
+    for (size_t i = 0; i < n; i++) {
+        if (!access_ok(in, vr[i], FMU_STRING, 1, &st)) continue;
+        const char *const *ch = FMU_MODEL.vars[vr[i]].choices;
+        int k = 0;
+        while (ch[k] && !(v[i] && strcmp(ch[k], v[i]) == 0)) k++;
+        vals[vr[i]] = ch[k] ? (double)k : -1.0; /* not a choice: the model's init refuses it */
+    }
+    return st;
 }
 
 /* ------------------------------------------------------------------ stepping */

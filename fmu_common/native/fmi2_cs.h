@@ -26,7 +26,7 @@
 
 #include "fmi2_abi.h"
 
-typedef enum { FMU_REAL, FMU_INTEGER, FMU_BOOLEAN } FmuType;
+typedef enum { FMU_REAL, FMU_INTEGER, FMU_BOOLEAN, FMU_STRING } FmuType;
 typedef enum { FMU_INPUT, FMU_OUTPUT, FMU_PARAMETER, FMU_LOCAL } FmuCausality;
 
 /* One variable; its value reference is its index in the table. */
@@ -35,6 +35,9 @@ typedef struct {
     FmuType type;
     FmuCausality causality;
     double start; /* Integer and Boolean values are held as doubles too (exact) */
+    /* String variables take one of a fixed list of values (NULL-terminated); the value held is its index,
+     * -1 after fmi2SetString of a string not in the list (the model's init then refuses, naming it) */
+    const char *const *choices;
 } FmuVar;
 
 /* The instance, as a model sees it: only for messages (fmu_log). */
