@@ -1,0 +1,313 @@
+"""LinearMPCNative and LpvMPCNative (C) against their Python twins LinearMPC.fmu and LpvMPC.fmu.
+
+Both controllers are given the SAME measurements: those of a closed loop of the Python MPC with the
+Python plant core (``fmus.engine.EngineModel``), so that a difference is the controllers' own, not the
+plant's amplification of one.
+
+* The linear MPC is held equal: every command within ``1e-6``, the same ``solver_status`` on every
+  cycle, the per-cycle ``cost`` within ``1e-9`` relative (closed loops at two speeds and fresh-start
+  stress points over the whole measurement box).
+* The LPV-MPC cannot be held to those figures, by either implementation: its SVM-LPV model sums 200
+  kernel terms that cancel to a part in ~1e9 (the terms' absolute sum over the result), so one ulp of
+  one ``exp`` or another summation order moves A, B, c by ~1e-7 relative. The Python core itself moves
+  by that much when numpy's OpenBLAS runs another kernel (``OPENBLAS_CORETYPE=Sandybridge`` against
+  the default on this machine), and libm's ``exp`` differs from numpy's in the last bit on ~6 % of the
+  arguments. The KKT success rule then accepts a slightly different iterate (the tolerance is
+  ``KKT_TOL (1 + |J|)``), and in closed loop the controller's memory carries it on. The test holds the
+  C to the Python as closely as the Python holds to itself (``FLOOR_*``, measured between two Python
+  runs with the two OpenBLAS kernels on the same measurements, 2000 cycles at 1500 rpm and 200 stress
+  points): statuses, the commands' and costs' distribution of differences.
+Long loops (10 000 cycles at 1000/1500/2000/2400 rpm, the transient) are marked slow."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.metadata
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+
+from controllers_fmu.base import Measurement
+from controllers_fmu.lpv import ArxModel, SvmLpvModel
+from controllers_fmu.mpc import LinearMpc, LpvMpc, MpcConfig
+from cosim.build import build_any, twin
+from cosim.build_native import NATIVE_DIR, _twin_description
+from cosim.signals_gen import random_steps
+from fmus.engine import EngineModel
+
+ART = Path(__file__).resolve().parents[1] / "controllers_fmu" / "artifacts"
+INS = ("torque_ref_Nm", "torque_Nm", "p_man_kPa", "nox_ppm", "speed_rpm")
+OUTS = ("fuel_mg", "soi_deg_atdc", "vgt_pct_open", "cost", "slack_ppm")
+TWINS = {"LinearMPCNative": "LinearMPC", "LpvMPCNative": "LpvMPC"}
+#: the LPV-MPC's reproducibility floor (see the module doc): at most this share of cycles with another
+#: status, the median command difference, the 90th percentile of the command difference and of the cost's
+#: relative difference (Python against Python with another OpenBLAS kernel, 2000 cycles at 1500 rpm:
+#: 0.1 % of the cycles, 5e-5, 4e-4, 1e-5; the bounds have a margin of about 3)
+FLOOR_STATUS_SHARE = 0.01
+FLOOR_DU_MEDIAN = 2e-4
+FLOOR_DU_P90 = 2e-3
+FLOOR_COST_P90 = 5e-5
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory):
+    dest = tmp_path_factory.mktemp("native_mpc")
+    out = {name: build_any(name, dest) for name in TWINS}
+    assert all(out.values()), "a C compiler is needed to build the native MPC FMUs"
+    return out
+
+
+class Native:
+    """One native MPC instance through fmpy."""
+
+    def __init__(self, path: Path, params: dict | None = None, strings: dict | None = None) -> None:
+        md = read_model_description(str(path))
+        self.vr = {v.name: v.valueReference for v in md.modelVariables}
+        self.f = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(path)),
+                           modelIdentifier=md.coSimulation.modelIdentifier, instanceName="mpc")
+        self.f.instantiate()
+        self.f.setupExperiment(startTime=0.0)
+        self.f.enterInitializationMode()
+        for k, v in (params or {}).items():
+            self.f.setReal([self.vr[k]], [v])
+        for k, v in (strings or {}).items():
+            self.f.setString([self.vr[k]], [v])
+        self.f.exitInitializationMode()
+        self.vin = [self.vr[k] for k in INS]
+        self.vout = [self.vr[k] for k in OUTS]
+        self.t = 0.0
+
+    def step(self, x: tuple[float, ...]) -> tuple[list[float], int]:
+        self.f.setReal(self.vin, list(x))
+        self.f.doStep(self.t, 0.08)
+        self.t += 0.08
+        return self.f.getReal(self.vout), self.f.getInteger([self.vr["solver_status"]])[0]
+
+    def close(self) -> None:
+        self.f.terminate()
+        self.f.freeInstance()
+
+
+def _row(c) -> tuple[float, ...]:
+    d = c.diagnostics
+    return (c.fuel_mg, c.soi_deg_atdc, c.vgt_pct_open, d["cost"], d["slack_ppm"], d["solver_status"])
+
+
+def python_loop(ctrl, n: int, speed: float, seed: int = 7) -> tuple[np.ndarray, np.ndarray]:
+    """(measurements (n, 5), Python rows (n, 6)) of the Python MPC + Python plant core loop."""
+    plant = EngineModel()
+    y = plant.step(*ctrl.u_prev.tolist(), speed)
+    meas, rows = [], []
+    for r in random_steps(n, seed, 60.0, 350.0, 60, 160).tolist():
+        x = (r, y["torque_Nm"], y["p_man_kPa"], y["nox_ppm"], speed)
+        c = ctrl.step(Measurement(*x))
+        meas.append(x)
+        rows.append(_row(c))
+        y = plant.step(c.fuel_mg, c.soi_deg_atdc, c.vgt_pct_open, speed)
+    return np.array(meas), np.array(rows)
+
+
+def native_rows(path: Path, meas: np.ndarray, **kw) -> np.ndarray:
+    inst = Native(path, **kw)
+    out = []
+    for x in meas.tolist():
+        o, st = inst.step(tuple(x))
+        out.append((*o, st))
+    inst.close()
+    return np.array(out)
+
+
+def differences(py: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per cycle: max command difference, relative cost difference, status differs."""
+    du = np.max(np.abs(py[:, :3] - c[:, :3]), axis=1)
+    dc = np.abs(py[:, 3] - c[:, 3]) / np.maximum(np.abs(py[:, 3]), 1e-300)
+    return du, dc, py[:, 5] != c[:, 5]
+
+
+def stress_points(n: int, seed: int) -> list[tuple[tuple[float, ...], float]]:
+    """Fresh-start problems over the whole measurement box: (measurement, NOx limit)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        x = rng.uniform([20.0, 80.0, 0.0], [450.0, 260.0, 900.0])
+        out.append(((float(rng.uniform(60, 350)), *map(float, x), 1500.0), float(rng.uniform(150.0, 800.0))))
+    return out
+
+
+def stress_rows(path: Path | None, core, model, points) -> np.ndarray:
+    rows = []
+    for x, nox in points:
+        if path is None:
+            rows.append(_row(core(model, dataclasses.replace(MpcConfig(), nox_max_ppm=nox)).step(Measurement(*x))))
+        else:
+            inst = Native(path, {"nox_max_ppm": nox})
+            o, st = inst.step(x)
+            inst.close()
+            rows.append((*o, st))
+    return np.array(rows)
+
+
+# ---------------------------------------------------------------------------------------------- shared
+def test_vendored_daqp_is_the_python_version():
+    """The C solves its QPs with the daqp version the Python MPC imports (the same iterations)."""
+    vendored = (NATIVE_DIR / "daqp" / "VERSION").read_text().split()[1]
+    assert vendored == importlib.metadata.version("daqp"), (
+        f"fmu_common/native/daqp is {vendored}, the Python daqp {importlib.metadata.version('daqp')}: "
+        "vendor the same version (or install it) so that both sides run the same algorithm")
+
+
+@pytest.mark.parametrize("name", list(TWINS))
+def test_variables_are_the_twins(fmus, name):
+    """Same names, value references, causalities, variabilities, types and start values."""
+    def table(md):
+        return [(v.name, v.valueReference, v.causality, v.variability, v.type, str(v.start)) for v in md.modelVariables]
+
+    import tempfile
+    import xml.etree.ElementTree as ET
+    import zipfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        p = Path(tmp) / "md.zip"
+        with zipfile.ZipFile(p, "w") as z:
+            z.writestr("modelDescription.xml", ET.tostring(_twin_description(twin(TWINS[name]))))
+        ref = table(read_model_description(str(p)))
+    got = table(read_model_description(str(fmus[name])))
+    assert [r[:5] for r in got] == [r[:5] for r in ref]
+    for g, r in zip(got, ref, strict=True):
+        if g[4] in ("Real",):
+            assert float(g[5]) == float(r[5]), g
+        else:
+            assert g[5] == r[5], g
+
+
+def test_invalid_parameters_refuse_initialisation(fmus):
+    """As the Python twin (MpcConfig's checks), an invalid parameter fails the initialisation: the
+    instance then refuses every doStep."""
+    for params, strings in (({"horizon": 0}, {}), ({}, {"scheduling_method": "simplex"}),
+                            ({"fuel_min_mg": 90.0}, {}), ({}, {"model": "svm_lpv_other"})):
+        md = read_model_description(str(fmus["LpvMPCNative"]))
+        vr = {v.name: v.valueReference for v in md.modelVariables}
+        f = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmus["LpvMPCNative"])),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bad")
+        f.instantiate()
+        f.setupExperiment(startTime=0.0)
+        f.enterInitializationMode()
+        for k, v in params.items():
+            (f.setInteger if k == "horizon" else f.setReal)([vr[k]], [v])
+        for k, v in strings.items():
+            f.setString([vr[k]], [v])
+        try:
+            f.exitInitializationMode()
+        except Exception:  # noqa: BLE001 - fmpy raises on the error status: refused there, fine
+            f.freeInstance()
+            continue
+        f.setReal([vr[k] for k in INS], [200.0, 150.0, 140.0, 200.0, 1500.0])
+        with pytest.raises(Exception, match="fmi2DoStep"):
+            f.doStep(0.0, 0.08)
+        f.freeInstance()
+
+
+# ---------------------------------------------------------------------------------------------- linear
+@pytest.mark.parametrize("speed", [1500.0, 2000.0])
+def test_linear_mpc_closed_loop_equal(fmus, speed):
+    """300 cycles: every command within 1e-6, the same status every cycle, cost within 1e-9 relative."""
+    meas, py = python_loop(LinearMpc(ArxModel.load(ART / "arx_1500rpm.npz"), MpcConfig()), 300, speed)
+    du, dc, st = differences(py, native_rows(fmus["LinearMPCNative"], meas))
+    assert du.max() <= 1e-6 and dc.max() <= 1e-9 and not st.any(), (du.max(), dc.max(), np.flatnonzero(st)[:5])
+    assert len(set(py[:, 5].tolist())) >= 1 and np.ptp(py[:, 0]) > 1.0  # a loop that moves
+
+
+def test_linear_mpc_stress_points_equal(fmus):
+    """Fresh-start problems over the whole measurement box and NOx limits 150-800 ppm."""
+    pts = stress_points(60, 11)
+    model = ArxModel.load(ART / "arx_1500rpm.npz")
+    py = stress_rows(None, LinearMpc, model, pts)
+    du, dc, st = differences(py, stress_rows(fmus["LinearMPCNative"], None, None, pts))
+    assert du.max() <= 1e-6 and dc.max() <= 1e-9 and not st.any(), (du.max(), dc.max(), np.flatnonzero(st)[:5])
+    assert (py[:, 4] > 0).any(), "some points should need the NOx slack"
+
+
+# ---------------------------------------------------------------------------------------------- LPV
+def _within_floor(du: np.ndarray, dc: np.ndarray, st: np.ndarray) -> None:
+    msg = (f"status differs on {st.mean():.2%} of cycles, |du| median {np.median(du):.2e} p90 "
+           f"{np.quantile(du, 0.9):.2e}, cost p90 {np.quantile(dc, 0.9):.2e}")
+    assert st.mean() <= FLOOR_STATUS_SHARE, msg
+    assert np.median(du) <= FLOOR_DU_MEDIAN and np.quantile(du, 0.9) <= FLOOR_DU_P90, msg
+    assert np.quantile(dc, 0.9) <= FLOOR_COST_P90, msg
+
+
+@pytest.mark.parametrize("speed", [1500.0, 2000.0])
+def test_lpv_mpc_closed_loop_within_the_floor(fmus, speed):
+    """300 cycles on the same measurements: within the Python core's own reproducibility floor, and
+    equal (1e-6) on the first cycles, before the controllers' memories (u_prev, bias, Hessian term)
+    carry the last-bit differences on."""
+    meas, py = python_loop(LpvMpc(SvmLpvModel.load(ART / "svm_lpv_1500rpm.npz"), MpcConfig()), 300, speed)
+    du, dc, st = differences(py, native_rows(fmus["LpvMPCNative"], meas))
+    _within_floor(du, dc, st)
+    assert du[:20].max() <= 1e-6 and not st[:20].any(), du[:20].max()
+
+
+def test_lpv_mpc_full_range_model(fmus):
+    """The parameter model='svm_lpv_full_range' (speed in the scheduling, re-sliced per speed). The
+    moves agree to 1e-6 and the costs to 1e-8 up to cycle 6, where the moves part of this loop by 2e-4 (both status 0,
+    the costs equal to 5e-10: a flat valley where the two accept iterates one SQP step apart)."""
+    meas, py = python_loop(LpvMpc(SvmLpvModel.load(ART / "svm_lpv_full_range.npz"), MpcConfig()), 200, 2000.0)
+    du, dc, st = differences(py, native_rows(fmus["LpvMPCNative"], meas, strings={"model": "svm_lpv_full_range"}))
+    _within_floor(du, dc, st)
+    assert dc[:7].max() <= 1e-8 and du[:6].max() <= 1e-6, (dc[:7].max(), du[:6].max())
+
+
+def test_lpv_mpc_stress_points_within_the_floor(fmus):
+    """Fresh-start problems: one cycle each, no memory; mostly equal to 1e-6."""
+    pts = stress_points(80, 5)
+    py = stress_rows(None, LpvMpc, SvmLpvModel.load(ART / "svm_lpv_1500rpm.npz"), pts)
+    du, dc, st = differences(py, stress_rows(fmus["LpvMPCNative"], None, None, pts))
+    assert np.median(du) <= 1e-6 and (du <= 1e-6).mean() >= 0.85, (np.median(du), (du <= 1e-6).mean())
+    assert st.mean() <= 0.05 and np.median(dc) <= 1e-8, (st.mean(), np.median(dc))
+
+
+@pytest.mark.parametrize("method", ["frozen", "gauss_newton"])
+def test_lpv_mpc_other_scheduling_methods(fmus, method):
+    """scheduling_method 'frozen' and 'gauss_newton' follow the Python core as 'newton' does."""
+    cfg = dataclasses.replace(MpcConfig(), scheduling_method=method)
+    meas, py = python_loop(LpvMpc(SvmLpvModel.load(ART / "svm_lpv_1500rpm.npz"), cfg), 200, 1500.0)
+    du, dc, st = differences(py, native_rows(fmus["LpvMPCNative"], meas, strings={"scheduling_method": method}))
+    _within_floor(du, dc, st)
+
+
+# ---------------------------------------------------------------------------------------------- long
+@pytest.mark.slow
+@pytest.mark.parametrize("speed", [1000.0, 1500.0, 2000.0, 2400.0])
+def test_long_loops(fmus, speed):
+    """10 000 cycles per speed: the linear MPC equal, the LPV-MPC within the floor."""
+    meas, py = python_loop(LinearMpc(ArxModel.load(ART / "arx_1500rpm.npz"), MpcConfig()), 10_000, speed)
+    du, dc, st = differences(py, native_rows(fmus["LinearMPCNative"], meas))
+    assert du.max() <= 1e-6 and dc.max() <= 1e-9 and not st.any(), (du.max(), dc.max(), int(st.sum()))
+    meas, py = python_loop(LpvMpc(SvmLpvModel.load(ART / "svm_lpv_1500rpm.npz"), MpcConfig()), 10_000, speed)
+    du, dc, st = differences(py, native_rows(fmus["LpvMPCNative"], meas))
+    print(f"LPV {speed:.0f} rpm: status differs {int(st.sum())}, |du| median {np.median(du):.2e} "
+          f"p90 {np.quantile(du, 0.9):.2e} max {du.max():.2e}, cost p90 {np.quantile(dc, 0.9):.2e}")
+    _within_floor(du, dc, st)
+
+
+def test_lpv_mpc_second_start_points(fmus):
+    """Fresh-start problems where the second start finds the cheaper move (found by the Python core with
+    and without it): the C finds the same move there (the cost to 1e-8, most moves to 1e-6)."""
+    model = SvmLpvModel.load(ART / "svm_lpv_1500rpm.npz")
+
+    class FirstRunOnly(LpvMpc):
+        def _globalise(self, run, x0l, tref, upl, tm):
+            return run, run.iters
+
+    pts = stress_points(300, 23)
+    py = stress_rows(None, LpvMpc, model, pts)
+    one = stress_rows(None, FirstRunOnly, model, pts)
+    won = np.flatnonzero(py[:, 3] < one[:, 3] - 1e-6 * np.abs(one[:, 3]))
+    assert len(won) >= 5, f"only {len(won)} of the points need the second start"
+    sel = [pts[i] for i in won]
+    du, dc, st = differences(py[won], stress_rows(fmus["LpvMPCNative"], None, None, sel))
+    assert np.median(dc) <= 1e-8 and np.quantile(dc, 0.9) <= 1e-6, (np.median(dc), np.quantile(dc, 0.9))
+    assert (du <= 1e-6).mean() >= 0.7 and st.mean() <= 0.1, ((du <= 1e-6).mean(), st.mean())
