@@ -1,5 +1,6 @@
-"""Per-cycle time of the native FMUs (EnginePlantNative, BenchmarkECUNative) against their Python
-twins, on the closed-loop cycles of ``benchmarks/bench_speed.py``, in one run.
+"""Per-cycle time of the native FMUs (EnginePlantNative, BenchmarkECUNative, LpvMPCNative, LinearMPCNative,
+ImitationMPCNative) against their Python twins, on the closed-loop cycles of ``benchmarks/bench_speed.py``,
+in one run.
 
     python benchmarks/bench_native.py [--cycles 20000] [--python-cycles 2000] [--check] [--json PATH]
 
@@ -12,15 +13,23 @@ twins, on the closed-loop cycles of ``benchmarks/bench_speed.py``, in one run.
    timed with the monotonic clock, in 5 passes (each from the initial state; every pass's median
    is printed, the figures are those of the pass with the lowest median); the Python core
    ``EngineModel.step`` over the same inputs.
-3. Through fmpy (setReal, then doStep alone timed, then getReal): EnginePlantNative.fmu and
-   EnginePlant.fmu over the plant inputs, BenchmarkECUNative.fmu and BenchmarkECU.fmu over the
-   measurements. The FMUs are built when missing (``python -m cosim build``).
+3. The controllers' cores on the recorded measurements: LpvMPCNative, LinearMPCNative and
+   ImitationMPCNative (the model step functions, ``mpc_model.c`` / ``imitation_model.c`` with their
+   FMU's sources) in the same C loop, and the Python cores ``LpvMpc.step`` and ``LinearMpc.step``; the
+   LPV-MPC and the imitation also on the same loop at 1200 rpm. The row the paper's claim is about:
+   the native imitation against the native LPV-MPC (the ratio of their medians, and of their means),
+   beside the paper's 50x (1500 rpm) and 77x (1200 rpm), MATLAB against MATLAB.
+4. Through fmpy (setReal, then doStep alone timed, then getReal): EnginePlantNative.fmu and
+   EnginePlant.fmu over the plant inputs, BenchmarkECUNative.fmu, BenchmarkECU.fmu, LpvMPCNative.fmu,
+   LinearMPCNative.fmu and LpvMPC.fmu over the measurements. The FMUs are built when missing
+   (``python -m cosim build``).
 
 Each native figure is printed with its ratio to the Python twin measured in the same run.
 ``--check`` exits 1 when a target is missed: EnginePlantNative core <= 2 us per cycle (median, C
 loop), EnginePlantNative doStep via fmpy <= 6 us, BenchmarkECUNative doStep via fmpy <= 3 us
-(medians). Wall-clock figures on a shared machine include the time other processes take the CPU
-(the load average is printed).
+(medians); LpvMPCNative core <= 10 us median and <= 50 us p99.9 (C loop), its doStep via fmpy
+<= 15 us (median); LinearMPCNative core <= 3 us (median, C loop). Wall-clock figures on a shared
+machine include the time other processes take the CPU (the load average is printed).
 """
 
 from __future__ import annotations
@@ -59,24 +68,24 @@ HARNESS = r"""
 #include "fmu_vars.h"
 static double ns(void) { struct timespec t; clock_gettime(CLOCK_MONOTONIC, &t); return t.tv_sec * 1e9 + t.tv_nsec; }
 int main(int argc, char **argv) {
+    const unsigned in[NIN] = IN_VRS;
     FILE *f = fopen(argv[1], "rb");
     fseek(f, 0, SEEK_END);
-    long n = ftell(f) / (4 * sizeof(double));
+    long n = ftell(f) / (NIN * sizeof(double));
     rewind(f);
-    double *u = malloc(n * 4 * sizeof(double)), *per = malloc(n * sizeof(double)), vals[FMU_N_VARS], sink = 0.0;
-    if (fread(u, sizeof(double), n * 4, f) != (size_t)(n * 4)) return 1;
+    double *u = malloc(n * NIN * sizeof(double)), *per = malloc(n * sizeof(double)), vals[FMU_N_VARS], sink = 0.0;
+    if (fread(u, sizeof(double), n * NIN, f) != (size_t)(n * NIN)) return 1;
     fclose(f);
     void *data = calloc(1, FMU_MODEL.data_size);
     for (unsigned i = 0; i < FMU_MODEL.n_vars; i++) vals[i] = FMU_MODEL.vars[i].start;
     FMU_MODEL.start(data, vals);
     if (FMU_MODEL.init(data, vals, NULL) != 0) return 2;
-    const unsigned in[4] = {VR_fuel_mg, VR_soi_deg_atdc, VR_vgt_pct_open, VR_speed_rpm};
     for (long k = 0; k < n; k++) {
-        for (int j = 0; j < 4; j++) vals[in[j]] = u[4 * k + j];
-        const double h = 120.0 / u[4 * k + 3], t0 = ns();
+        for (int j = 0; j < NIN; j++) vals[in[j]] = u[NIN * k + j];
+        const double h = 120.0 / vals[VR_speed_rpm], t0 = ns();
         FMU_MODEL.step(data, vals, k * h, h, NULL);
         per[k] = ns() - t0;
-        sink += vals[VR_torque_Nm];
+        sink += vals[SINK];
     }
     f = fopen(argv[2], "wb");
     fwrite(per, sizeof(double), n, f);
@@ -85,6 +94,14 @@ int main(int argc, char **argv) {
     return 0;
 }
 """
+#: the C loops: FMU -> (its model's C file, the inputs of a row in order, the output summed so that the
+#: compiler keeps every step)
+C_LOOPS = {
+    "EnginePlantNative": ("engine_model.c", PLANT_INPUTS, "torque_Nm"),
+    "LpvMPCNative": ("mpc_model.c", CONTROLLER_INPUTS, "fuel_mg"),
+    "LinearMPCNative": ("mpc_model.c", CONTROLLER_INPUTS, "fuel_mg"),
+    "ImitationMPCNative": ("imitation_model.c", CONTROLLER_INPUTS, "fuel_mg"),
+}
 
 
 def closed_loop_cycles(n: int, seed: int, speed: float) -> tuple[np.ndarray, np.ndarray]:
@@ -109,27 +126,57 @@ def closed_loop_cycles(n: int, seed: int, speed: float) -> tuple[np.ndarray, np.
     return pin, cin
 
 
-def time_c_core(fmu: Path, pin: np.ndarray, work: Path, passes: int = 5) -> dict[str, float]:
-    """The native plant's step function in a C loop over ``pin``: per-call wall time [us] of the
-    pass (of ``passes``, each over all of ``pin`` from the initial state) with the lowest median."""
-    src = work / "src"
+def time_c_core(fmu: Path, rows: np.ndarray, work: Path, passes: int = 5) -> dict[str, float]:
+    """A native FMU's model step function in a C loop over ``rows`` (its inputs, :data:`C_LOOPS`), compiled
+    from the FMU's own sources (``cc -O2``): per-call wall time [us] of the pass (of ``passes``, each over
+    all of ``rows`` from the initial state) with the lowest median."""
+    name = fmu.stem
+    model_c, ins, sink = C_LOOPS[name]
+    src = work / name
     with zipfile.ZipFile(fmu) as z:
-        for name in z.namelist():
-            if name.startswith("sources/") and name.endswith((".c", ".h")):
-                (src / Path(name).name).parent.mkdir(parents=True, exist_ok=True)
-                (src / Path(name).name).write_bytes(z.read(name))
+        for member in z.namelist():
+            if member.startswith("sources/") and not member.endswith("/"):
+                (src / member[len("sources/"):]).parent.mkdir(parents=True, exist_ok=True)
+                (src / member[len("sources/"):]).write_bytes(z.read(member))
     (src / "harness.c").write_text(HARNESS)
-    exe = work / "harness"
-    subprocess.run([c_compiler(), "-std=c99", "-O2", "-I", str(src), "-o", str(exe), str(src / "harness.c"),
-                    str(src / "fmi2_cs.c"), str(src / "engine_model.c"), "-lm"], check=True)
-    pin.astype(np.float64).tofile(work / "in.bin")
+    exe = src / "harness"
+    top = sorted(str(p) for p in src.glob("*.c") if p.name != "harness.c")
+    defs = [f"-DNIN={len(ins)}", "-DIN_VRS={" + ",".join(f"VR_{v}" for v in ins) + "}", f"-DSINK=VR_{sink}"]
+    assert any(t.endswith(model_c) for t in top), f"{name}: {model_c} not among its sources"
+    subprocess.run([c_compiler(), "-std=c99", "-O2", *defs, "-I", str(src), "-o", str(exe), str(src / "harness.c"),
+                    *top, "-lm"], check=True)
+    rows.astype(np.float64).tofile(src / "in.bin")
     runs = []
     for _ in range(passes):  # a pass takes ~50 ms: a burst of other load can take one whole
-        subprocess.run([str(exe), str(work / "in.bin"), str(work / "out.bin")], check=True, capture_output=True)
-        runs.append(stats(np.fromfile(work / "out.bin", dtype=np.float64) * 1e-3))
-    print("EnginePlantNative core (C loop), median of each pass [us]: "
-          + " ".join(f"{r['median']:.2f}" for r in runs))
+        subprocess.run([str(exe), str(src / "in.bin"), str(src / "out.bin")], check=True, capture_output=True)
+        runs.append(stats(np.fromfile(src / "out.bin", dtype=np.float64) * 1e-3))
+    print(f"{name} core (C loop), median of each pass [us]: " + " ".join(f"{r['median']:.2f}" for r in runs))
     return min(runs, key=lambda r: r["median"])
+
+
+def time_mpc_core(core: object, cin: np.ndarray) -> dict[str, float]:
+    """A Python MPC core's ``step`` over the recorded measurements (its own memory carried on) [us]."""
+    from controllers_fmu.base import Measurement
+
+    per = np.empty(len(cin))
+    pc = time.perf_counter_ns
+    gc.collect()
+    for k, x in enumerate(cin.tolist()):
+        m = Measurement(*x)
+        t0 = pc()
+        core.step(m)  # type: ignore[attr-defined]
+        per[k] = pc() - t0
+    return stats(per * 1e-3)
+
+
+def _python_mpc(kind: str) -> object:
+    """A fresh Python MPC core on the shipped model (the twin of the native one)."""
+    from controllers_fmu.lpv import ArxModel, SvmLpvModel
+    from controllers_fmu.mpc import LinearMpc, LpvMpc, MpcConfig
+
+    if kind == "lpv":
+        return LpvMpc(SvmLpvModel.load(ART / "svm_lpv_1500rpm.npz"), MpcConfig())
+    return LinearMpc(ArxModel.load(ART / "arx_1500rpm.npz"), MpcConfig())
 
 
 def time_py_core(pin: np.ndarray) -> dict[str, float]:
@@ -184,29 +231,50 @@ def main(argv: list[str] | None = None) -> int:
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs; {args.cycles} closed-loop cycles "
           f"(LPV-MPC + plant core, 1500 rpm, seed {args.seed})")
     pin, cin = closed_loop_cycles(args.cycles, args.seed, 1500.0)
+    _pin12, cin12 = closed_loop_cycles(args.cycles, args.seed, 1200.0)
     npy = min(args.python_cycles, args.cycles)
-    fmus = {n: build_any(n) for n in ("EnginePlantNative", "EnginePlant", "BenchmarkECUNative", "BenchmarkECU")}
+    fmus = {n: build_any(n) for n in ("EnginePlantNative", "EnginePlant", "BenchmarkECUNative", "BenchmarkECU",
+                                      "LpvMPCNative", "LinearMPCNative", "ImitationMPCNative", "LpvMPC")}
+    res = {}
     with tempfile.TemporaryDirectory(prefix="bench_native_") as tmp:
-        res = {"EnginePlantNative core (C loop)": time_c_core(fmus["EnginePlantNative"], pin, Path(tmp))}
+        res["EnginePlantNative core (C loop)"] = time_c_core(fmus["EnginePlantNative"], pin, Path(tmp))
+        for name in ("LpvMPCNative", "LinearMPCNative", "ImitationMPCNative"):
+            res[f"{name} core (C loop)"] = time_c_core(fmus[name], cin, Path(tmp))
+        os.makedirs(Path(tmp) / "1200", exist_ok=True)
+        for name in ("LpvMPCNative", "ImitationMPCNative"):
+            res[f"{name} core (C loop, 1200 rpm)"] = time_c_core(fmus[name], cin12, Path(tmp) / "1200")
     res["EngineModel.step (Python core)"] = time_py_core(pin[:npy])
+    res["LpvMpc.step (Python core)"] = time_mpc_core(_python_mpc("lpv"), cin)
+    res["LinearMpc.step (Python core)"] = time_mpc_core(_python_mpc("linear"), cin)
     res["EnginePlantNative.fmu doStep"] = time_fmu(fmus["EnginePlantNative"], pin, PLANT_INPUTS, ("torque_Nm",), True)
     res["EnginePlant.fmu doStep"] = time_fmu(fmus["EnginePlant"], pin[:npy], PLANT_INPUTS, ("torque_Nm",), True)
-    res["BenchmarkECUNative.fmu doStep"] = time_fmu(fmus["BenchmarkECUNative"], cin, CONTROLLER_INPUTS,
-                                                    CONTROLLER_OUTPUTS, False)
-    res["BenchmarkECU.fmu doStep"] = time_fmu(fmus["BenchmarkECU"], cin[:npy], CONTROLLER_INPUTS,
-                                              CONTROLLER_OUTPUTS, False)
+    for name in ("BenchmarkECUNative", "BenchmarkECU", "LpvMPCNative", "LinearMPCNative", "LpvMPC"):
+        rows = cin if name.endswith("Native") else cin[:npy]
+        res[f"{name}.fmu doStep"] = time_fmu(fmus[name], rows, CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, False)
     for name, s in res.items():
-        print(f"{name:34s} {fmt(s)}")
+        print(f"{name:42s} {fmt(s)}")
     pairs = (("EnginePlantNative core (C loop)", "EngineModel.step (Python core)"),
+             ("LpvMPCNative core (C loop)", "LpvMpc.step (Python core)"),
+             ("LinearMPCNative core (C loop)", "LinearMpc.step (Python core)"),
              ("EnginePlantNative.fmu doStep", "EnginePlant.fmu doStep"),
-             ("BenchmarkECUNative.fmu doStep", "BenchmarkECU.fmu doStep"))
+             ("BenchmarkECUNative.fmu doStep", "BenchmarkECU.fmu doStep"),
+             ("LpvMPCNative.fmu doStep", "LpvMPC.fmu doStep"))
     ratios = {}
     for nat, py in pairs:
         ratios[nat] = res[py]["median"] / res[nat]["median"]
         print(f"{nat}: {ratios[nat]:.1f}x faster than {py} (medians, this run)")
+    # the paper's deployment claim: the imitation network against the LPV-MPC it replaces, both native
+    paper = {"1500 rpm": ("", 50.0), "1200 rpm": (", 1200 rpm", 77.0)}
+    claim = {}
+    for label, (tag, fig) in paper.items():
+        lpv, imi = res[f"LpvMPCNative core (C loop{tag})"], res[f"ImitationMPCNative core (C loop{tag})"]
+        claim[label] = {"median": lpv["median"] / imi["median"], "mean": lpv["mean"] / imi["mean"], "paper": fig}
+        print(f"native imitation vs native LPV-MPC at {label}: {claim[label]['median']:.1f}x (medians), "
+              f"{claim[label]['mean']:.1f}x (means); the paper: {fig:.0f}x (MATLAB against MATLAB)")
     if args.json:
-        args.json.write_text(json.dumps({"figures_us": res, "speedup_median": ratios, "cycles": args.cycles,
-                                         "python_cycles": npy, "seed": args.seed}, indent=2) + "\n")
+        args.json.write_text(json.dumps({"figures_us": res, "speedup_median": ratios, "imitation_vs_lpv": claim,
+                                         "cycles": args.cycles, "python_cycles": npy, "seed": args.seed},
+                                        indent=2) + "\n")
     targets = [
         Target("EnginePlantNative core, C loop, median", res["EnginePlantNative core (C loop)"]["median"], 2.0,
                "us", basis=f"{args.cycles} cycles"),
@@ -214,6 +282,14 @@ def main(argv: list[str] | None = None) -> int:
                "us", basis=f"{args.cycles} cycles"),
         Target("BenchmarkECUNative.fmu doStep via fmpy, median", res["BenchmarkECUNative.fmu doStep"]["median"],
                3.0, "us", basis=f"{args.cycles} cycles"),
+        Target("LpvMPCNative core, C loop, median", res["LpvMPCNative core (C loop)"]["median"], 10.0, "us",
+               basis=f"{args.cycles} cycles"),
+        Target("LpvMPCNative core, C loop, p99.9", res["LpvMPCNative core (C loop)"]["p99.9"], 50.0, "us",
+               basis=f"{args.cycles} cycles"),
+        Target("LpvMPCNative.fmu doStep via fmpy, median", res["LpvMPCNative.fmu doStep"]["median"], 15.0, "us",
+               basis=f"{args.cycles} cycles"),
+        Target("LinearMPCNative core, C loop, median", res["LinearMPCNative core (C loop)"]["median"], 3.0, "us",
+               basis=f"{args.cycles} cycles"),
     ]
     return verdict(targets, args)
 

@@ -22,13 +22,17 @@ from cosim.build import build_any, c_compiler
 from cosim.build_native import MINGW
 
 HERE = Path(__file__).parent
-NATIVE = ("EnginePlantNative", "BenchmarkECUNative", "ImitationMPCNative")
+NATIVE = ("EnginePlantNative", "BenchmarkECUNative", "ImitationMPCNative", "LinearMPCNative", "LpvMPCNative")
 #: real inputs set before initialisation (the rest keep their start values)
 INPUTS = {
     "EnginePlantNative": {"fuel_mg": 45.0, "soi_deg_atdc": 0.0, "vgt_pct_open": 80.0, "speed_rpm": 1500.0},
     "BenchmarkECUNative": {"torque_ref_Nm": 200.0, "torque_Nm": 150.0, "p_man_kPa": 150.0, "speed_rpm": 1500.0},
     "ImitationMPCNative": {"torque_ref_Nm": 200.0, "torque_Nm": 150.0, "p_man_kPa": 140.0, "nox_ppm": 200.0,
                            "speed_rpm": 1500.0},
+    "LinearMPCNative": {"torque_ref_Nm": 200.0, "torque_Nm": 150.0, "p_man_kPa": 140.0, "nox_ppm": 200.0,
+                        "speed_rpm": 1500.0},
+    "LpvMPCNative": {"torque_ref_Nm": 200.0, "torque_Nm": 150.0, "p_man_kPa": 140.0, "nox_ppm": 200.0,
+                     "speed_rpm": 1500.0},
 }
 
 

@@ -44,27 +44,48 @@ static void kernel_eval(const Mpc *m, const double u[3], int grad, Eval *ev) {
         const double *e = K->e + 4 * j;
         ev->k[j] = exp(e[0] * ps[0] + e[1] * ps[1] + e[2] * s + e[3]);
     }
-    const double *f = m->f;
-    for (int q = 0; q < 21; q++) {
-        const double *w = K->w + (size_t)q * M;
-        double acc = 0.0;
-        for (int j = 0; j < M; j++) acc += (w[j] * f[j]) * ev->k[j];
-        ev->v[q] = acc;
+    /* each output summed over j = 0..M-1 in order (as before: the loops interchanged so that the 63 sums
+     * run side by side, which the compiler vectorises; every sum's order is unchanged) */
+    double acc[63];
+    const int nq = grad ? 63 : 21;
+    for (int q0 = 0; q0 < nq; q0 += 7) { /* 7 sums at a time, held in registers */
+        double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0, s4 = 0.0, s5 = 0.0, s6 = 0.0;
+        for (int j = 0; j < M; j++) {
+            const double kj = ev->k[j], *w = m->wj[j] + q0;
+            s0 += w[0] * kj;
+            s1 += w[1] * kj;
+            s2 += w[2] * kj;
+            s3 += w[3] * kj;
+            s4 += w[4] * kj;
+            s5 += w[5] * kj;
+            s6 += w[6] * kj;
+        }
+        acc[q0] = s0, acc[q0 + 1] = s1, acc[q0 + 2] = s2, acc[q0 + 3] = s3, acc[q0 + 4] = s4, acc[q0 + 5] = s5,
+        acc[q0 + 6] = s6;
     }
+    for (int q = 0; q < 21; q++) ev->v[q] = acc[q];
     ev->has_g = grad;
     if (!grad) return;
     memset(ev->g, 0, sizeof ev->g);
     for (int a = 0; a < 2; a++) {
         const int i = K->p_index[a];
         const double gs = K->gscale[a], psa = ps[a];
-        for (int q = 0; q < 21; q++) {
-            const double *w = K->w + (size_t)q * M;
-            double acc = 0.0;
-            if (m->slice_scaled)
-                for (int j = 0; j < M; j++) acc += ((w[j] * K->c[2 * j + a]) * f[j]) * ev->k[j];
-            else
-                for (int j = 0; j < M; j++) acc += ((w[j] * f[j]) * K->c[2 * j + a]) * ev->k[j];
-            ev->g[3 * q + i] = (acc - psa * ev->v[q]) * gs;
+        for (int q = 0; q < 21; q++) ev->g[3 * q + i] = (acc[21 * (1 + a) + q] - psa * ev->v[q]) * gs;
+    }
+}
+
+/* the slice's weights (see Mpc.wj) from the speed factors f */
+static void form_weights(Mpc *m) {
+    const MpcKernel *K = KERN(m);
+    const int M = K->m;
+    for (int q = 0; q < 21; q++) {
+        const double *w = K->w + (size_t)q * M;
+        for (int j = 0; j < M; j++) {
+            const double wf = w[j] * m->f[j];
+            m->wq[q][j] = wf;
+            m->wj[j][q] = wf;
+            for (int a = 0; a < 2; a++)
+                m->wj[j][21 * (1 + a) + q] = m->slice_scaled ? (w[j] * K->c[2 * j + a]) * m->f[j] : wf * K->c[2 * j + a];
         }
     }
 }
@@ -74,17 +95,33 @@ static void hess_contract(const Mpc *m, const Eval *ev, const double om[21], dou
     const MpcKernel *K = KERN(m);
     const int M = K->m;
     double ml[6] = {0, 0, 0, 0, 0, 0};
+    double wk[MPC_MAX_CENTERS];
+    int j0 = 0;
+    for (; j0 + 4 <= M; j0 += 4) { /* each wk_j summed over q in order, 4 j side by side in registers */
+        double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+        for (int q = 0; q < 21; q++) {
+            const double o = om[q], *w = m->wq[q] + j0;
+            s0 += o * w[0];
+            s1 += o * w[1];
+            s2 += o * w[2];
+            s3 += o * w[3];
+        }
+        wk[j0] = s0, wk[j0 + 1] = s1, wk[j0 + 2] = s2, wk[j0 + 3] = s3;
+    }
+    for (; j0 < M; j0++) {
+        double s0 = 0.0;
+        for (int q = 0; q < 21; q++) s0 += om[q] * m->wq[q][j0];
+        wk[j0] = s0;
+    }
     for (int j = 0; j < M; j++) {
-        double acc = 0.0;
-        for (int q = 0; q < 21; q++) acc += om[q] * (K->w[(size_t)q * M + j] * m->f[j]);
-        const double wk = acc * ev->k[j];
+        const double t = wk[j] * ev->k[j];
         const double c0 = K->c[2 * j], c1 = K->c[2 * j + 1];
-        ml[0] += wk;
-        ml[1] += c0 * wk;
-        ml[2] += c1 * wk;
-        ml[3] += (c0 * c0) * wk;
-        ml[4] += (c0 * c1) * wk;
-        ml[5] += (c1 * c1) * wk;
+        ml[0] += t;
+        ml[1] += c0 * t;
+        ml[2] += c1 * t;
+        ml[3] += (c0 * c0) * t;
+        ml[4] += (c0 * c1) * t;
+        ml[5] += (c1 * c1) * t;
     }
     const double m0 = ml[0], m1[2] = {ml[1], ml[2]}, m2[2][2] = {{ml[3], ml[4]}, {ml[4], ml[5]}};
     const double s2 = K->sigma * K->sigma;
@@ -641,6 +678,7 @@ void mpc_step(Mpc *m, const double in[5], double out[3], MpcDiag *dg) {
             m->speed = n;
             speed_factors(m, n);
             m->slice_scaled = 1;
+            form_weights(m);
         }
     }
     Work w;
@@ -764,6 +802,7 @@ int mpc_configure(Mpc *m, const MpcSettings *s, int kern_index, const double *v_
             m->speed = v > kern->exo_hi ? kern->exo_hi : v;
             speed_factors(m, m->speed);
         }
+        form_weights(m);
     }
     m->qp.arena_peak = 0;
     m->qp.spilled = 0;

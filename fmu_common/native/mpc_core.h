@@ -68,6 +68,9 @@ typedef struct {
     /* speed scheduling: the factors of the current slice, and how its weights were formed */
     double speed, f[MPC_MAX_CENTERS];
     int slice_scaled; /* 0: the slice at construction (weights (W f) c), 1: re-sliced ((W c) f) */
+    /* the slice's weights, formed once per slice (the same products the Python forms): per centre j the
+     * 63 rows [W f; (W f) c_0; (W f) c_1] (or (W c_a) f re-sliced), and W f per row (q-major) */
+    double wj[MPC_MAX_CENTERS][63], wq[21][MPC_MAX_CENTERS];
     /* controller state between cycles (LpvMpc._STATE) */
     double u_prev[3], d[3], x_last[3], dh_lag[9];
     int has_x_last, has_dh_lag;
