@@ -1,7 +1,7 @@
 """The win64 binaries of the native FMUs: our C host (tests/native/chost.c) cross-compiled with
 MinGW-w64 runs under wine64 and steps each native FMU's DLL 200 steps; the outputs equal those of
 the linux64 binary stepped by the same host built for Linux, within 1e-12 (absolute, or relative
-where the value is larger than 1).
+where the value is larger than 1); the LPV-MPC within 1e-6 (see ``TOL``).
 
 Needs ``x86_64-w64-mingw32-gcc`` and ``wine64`` (Debian: ``apt-get install gcc-mingw-w64-x86-64
 wine64``); without them the test is skipped, with the reason, unless ``IMPC_REQUIRE_WINE=1`` (set
@@ -23,6 +23,9 @@ from cosim.build_native import MINGW
 
 HERE = Path(__file__).parent
 NATIVE = ("EnginePlantNative", "BenchmarkECUNative", "ImitationMPCNative", "LinearMPCNative", "LpvMPCNative")
+#: the LPV-MPC's SVM-LPV model sums kernel terms that cancel to a part in ~1e9, so the last bit of libm's exp
+#: (glibc's and the MinGW runtime's differ there) moves its commands by ~1e-7 (measured: 3e-7 after 200 steps)
+TOL = {"LpvMPCNative": 1e-6}
 #: real inputs set before initialisation (the rest keep their start values)
 INPUTS = {
     "EnginePlantNative": {"fuel_mg": 45.0, "soi_deg_atdc": 0.0, "vgt_pct_open": 80.0, "speed_rpm": 1500.0},
@@ -92,4 +95,4 @@ def test_win64_binaries_under_wine_equal_linux64(tools, hosts, project_fmus, tmp
         a, b = _values(lin.stdout), _values(win.stdout)
         assert sorted(a) == sorted(int(o) for o in outs) and sorted(b) == sorted(a)
         worst = max(abs(a[k] - b[k]) / max(1.0, abs(a[k])) for k in a)
-        assert worst <= 1e-12, (name, worst, a, b)
+        assert worst <= TOL.get(name, 1e-12), (name, worst, a, b)
