@@ -287,6 +287,26 @@ def test_lpv_mpc_other_scheduling_methods(fmus, method):
     _within_floor(du, dc, st)
 
 
+def test_lpv_mpc_second_start_points(fmus):
+    """Fresh-start problems where the second start finds the cheaper move (found by the Python core with
+    and without it): the C finds the same move there (the cost to 1e-8, most moves to 1e-6)."""
+    model = SvmLpvModel.load(ART / "svm_lpv_1500rpm.npz")
+
+    class FirstRunOnly(LpvMpc):
+        def _globalise(self, run, x0l, tref, upl, tm):
+            return run, run.iters
+
+    pts = stress_points(300, 23)
+    py = stress_rows(None, LpvMpc, model, pts)
+    one = stress_rows(None, FirstRunOnly, model, pts)
+    won = np.flatnonzero(py[:, 3] < one[:, 3] - 1e-6 * np.abs(one[:, 3]))
+    assert len(won) >= 5, f"only {len(won)} of the points need the second start"
+    sel = [pts[i] for i in won]
+    du, dc, st = differences(py[won], stress_rows(fmus["LpvMPCNative"], None, None, sel))
+    assert np.median(dc) <= 1e-8 and np.quantile(dc, 0.9) <= 1e-6, (np.median(dc), np.quantile(dc, 0.9))
+    assert (du <= 1e-6).mean() >= 0.7 and st.mean() <= 0.1, ((du <= 1e-6).mean(), st.mean())
+
+
 # ---------------------------------------------------------------------------------------------- long
 _FLOOR_RUN = """
 import sys, numpy as np

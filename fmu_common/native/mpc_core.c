@@ -22,6 +22,37 @@
 #define KERN(m) ((m)->kern_index < 0 ? NULL : mpc_kernel((m)->kern_index))
 
 /* ------------------------------------------------------------------ model evaluation (kernel.py) */
+#if defined(__GNUC__)
+#define MPC_TLS __thread
+#else
+#define MPC_TLS /* one thread at a time with another compiler */
+#endif
+
+/* The slice's weights, formed once per slice (the same products the Python forms): per centre j the
+ * 63 rows [W f; (W f) c_0; (W f) c_1] (or (W c_a) f re-sliced), and W f per row (q-major). Derived from
+ * (model, speed, how sliced), so kept out of the FMU state: a per-thread cache, re-formed when an
+ * instance with another slice steps in the same thread. */
+typedef struct {
+    int valid, kern_index, slice_scaled;
+    double speed;
+    double wj[MPC_MAX_CENTERS][63], wq[21][MPC_MAX_CENTERS];
+} Weights;
+static MPC_TLS Weights weights_cache;
+
+static void form_weights(const Mpc *m, Weights *W);
+
+static const Weights *weights(const Mpc *m) {
+    Weights *W = &weights_cache;
+    if (!(W->valid && W->kern_index == m->kern_index && W->slice_scaled == m->slice_scaled
+          && (W->speed == m->speed || (isnan(W->speed) && isnan(m->speed))))) {
+        form_weights(m, W);
+        W->valid = 1;
+        W->kern_index = m->kern_index;
+        W->slice_scaled = m->slice_scaled;
+        W->speed = m->speed;
+    }
+    return W;
+}
 typedef struct {
     double v[21], g[63]; /* v and dv/du (g[3 q + k] = dv_q/du_k) */
     double k[MPC_MAX_CENTERS], ps[2];
@@ -46,12 +77,13 @@ static void kernel_eval(const Mpc *m, const double u[3], int grad, Eval *ev) {
     }
     /* each output summed over j = 0..M-1 in order (as before: the loops interchanged so that the 63 sums
      * run side by side, which the compiler vectorises; every sum's order is unchanged) */
+    const Weights *Wt = weights(m);
     double acc[63];
     const int nq = grad ? 63 : 21;
     for (int q0 = 0; q0 < nq; q0 += 7) { /* 7 sums at a time, held in registers */
         double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0, s4 = 0.0, s5 = 0.0, s6 = 0.0;
         for (int j = 0; j < M; j++) {
-            const double kj = ev->k[j], *w = m->wj[j] + q0;
+            const double kj = ev->k[j], *w = Wt->wj[j] + q0;
             s0 += w[0] * kj;
             s1 += w[1] * kj;
             s2 += w[2] * kj;
@@ -74,18 +106,18 @@ static void kernel_eval(const Mpc *m, const double u[3], int grad, Eval *ev) {
     }
 }
 
-/* the slice's weights (see Mpc.wj) from the speed factors f */
-static void form_weights(Mpc *m) {
+/* the slice's weights (see Weights) from the speed factors f */
+static void form_weights(const Mpc *m, Weights *W) {
     const MpcKernel *K = KERN(m);
     const int M = K->m;
     for (int q = 0; q < 21; q++) {
         const double *w = K->w + (size_t)q * M;
         for (int j = 0; j < M; j++) {
             const double wf = w[j] * m->f[j];
-            m->wq[q][j] = wf;
-            m->wj[j][q] = wf;
+            W->wq[q][j] = wf;
+            W->wj[j][q] = wf;
             for (int a = 0; a < 2; a++)
-                m->wj[j][21 * (1 + a) + q] = m->slice_scaled ? (w[j] * K->c[2 * j + a]) * m->f[j] : wf * K->c[2 * j + a];
+                W->wj[j][21 * (1 + a) + q] = m->slice_scaled ? (w[j] * K->c[2 * j + a]) * m->f[j] : wf * K->c[2 * j + a];
         }
     }
 }
@@ -96,11 +128,12 @@ static void hess_contract(const Mpc *m, const Eval *ev, const double om[21], dou
     const int M = K->m;
     double ml[6] = {0, 0, 0, 0, 0, 0};
     double wk[MPC_MAX_CENTERS];
+    const Weights *Wt = weights(m);
     int j0 = 0;
     for (; j0 + 4 <= M; j0 += 4) { /* each wk_j summed over q in order, 4 j side by side in registers */
         double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
         for (int q = 0; q < 21; q++) {
-            const double o = om[q], *w = m->wq[q] + j0;
+            const double o = om[q], *w = Wt->wq[q] + j0;
             s0 += o * w[0];
             s1 += o * w[1];
             s2 += o * w[2];
@@ -110,7 +143,7 @@ static void hess_contract(const Mpc *m, const Eval *ev, const double om[21], dou
     }
     for (; j0 < M; j0++) {
         double s0 = 0.0;
-        for (int q = 0; q < 21; q++) s0 += om[q] * m->wq[q][j0];
+        for (int q = 0; q < 21; q++) s0 += om[q] * Wt->wq[q][j0];
         wk[j0] = s0;
     }
     for (int j = 0; j < M; j++) {
@@ -678,7 +711,6 @@ void mpc_step(Mpc *m, const double in[5], double out[3], MpcDiag *dg) {
             m->speed = n;
             speed_factors(m, n);
             m->slice_scaled = 1;
-            form_weights(m);
         }
     }
     Work w;
@@ -802,7 +834,6 @@ int mpc_configure(Mpc *m, const MpcSettings *s, int kern_index, const double *v_
             m->speed = v > kern->exo_hi ? kern->exo_hi : v;
             speed_factors(m, m->speed);
         }
-        form_weights(m);
     }
     m->qp.arena_peak = 0;
     m->qp.spilled = 0;

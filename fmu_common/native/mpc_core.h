@@ -6,8 +6,9 @@
  * (fmu_common/native/daqp, the version the Python core runs), through mpc_qp.c.
  *
  * No allocation: every array is sized for the largest horizon (MPC_MAX_HORIZON) inside the Mpc struct,
- * which the caller owns (the FMU layer copies it as the FMU state). Bounded work per step: at most
- * 1 + 2 SQP runs, each of at most max_iterations QPs plus 4 merit rejections.
+ * which the caller owns (the FMU layer copies it as the FMU state, and before each doStep), or, for what is
+ * derived and scratch (the slice's weights, the QP solver's arena), in per-thread static storage. Bounded
+ * work per step: at most 1 + 2 SQP runs, each of at most max_iterations + 1 QPs and 4 merit rejections.
  */
 #ifndef IMPC_MPC_CORE_H
 #define IMPC_MPC_CORE_H
@@ -68,9 +69,6 @@ typedef struct {
     /* speed scheduling: the factors of the current slice, and how its weights were formed */
     double speed, f[MPC_MAX_CENTERS];
     int slice_scaled; /* 0: the slice at construction (weights (W f) c), 1: re-sliced ((W c) f) */
-    /* the slice's weights, formed once per slice (the same products the Python forms): per centre j the
-     * 63 rows [W f; (W f) c_0; (W f) c_1] (or (W c_a) f re-sliced), and W f per row (q-major) */
-    double wj[MPC_MAX_CENTERS][63], wq[21][MPC_MAX_CENTERS];
     /* controller state between cycles (LpvMpc._STATE) */
     double u_prev[3], d[3], x_last[3], dh_lag[9];
     int has_x_last, has_dh_lag;

@@ -22,6 +22,7 @@
 #endif
 
 /* the arena of the solve in progress (per thread: instances may step in parallel threads) */
+static MPC_TLS double arena_mem[MPC_QP_ARENA_DOUBLES]; /* scratch of one solve: not part of any state */
 static MPC_TLS unsigned char *arena_base;
 static MPC_TLS size_t arena_cap, arena_used, arena_want;
 /* a request beyond the arena (not expected: the tests check the peak at the largest horizon) is served by
@@ -83,8 +84,8 @@ int mpc_qp_solve(MpcQp *q, int m, double primal_tol) {
     res.x = q->x;
     res.lam = q->lam;
     for (int i = 0; i < m; i++) q->sense[i] = 0;
-    arena_base = (unsigned char *)q->arena;
-    arena_cap = sizeof q->arena;
+    arena_base = (unsigned char *)arena_mem;
+    arena_cap = sizeof arena_mem;
     arena_used = arena_want = 0;
     n_spill = 0;
     daqp_quadprog(&res, &p, &st);

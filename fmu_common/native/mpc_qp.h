@@ -3,7 +3,7 @@
  * Python package daqp calls it (daqp.solve -> daqp_quadprog with the package's default settings and the
  * given primal_tol), so both sides run the same dual active-set iterations on the same data.
  *
- * No heap: daqp's own malloc/calloc/free calls are served from a fixed arena inside MpcQp (a bump
+ * No heap: daqp's own malloc/calloc/free calls are served from a fixed per-thread static arena (a bump
  * allocator reset before each solve; daqp frees everything it allocated before returning), sized for the
  * largest horizon (the tests check the peak there).
  */
@@ -24,7 +24,6 @@ typedef struct {
     int sense[MPC_QP_MAX_M];
     size_t arena_peak; /* bytes asked of the arena by the largest solve so far */
     int spilled;       /* requests that did not fit the arena (served by malloc; 0 expected) */
-    double arena[MPC_QP_ARENA_DOUBLES];
 } MpcQp;
 
 /* Solve min 0.5 z'Hz + f'z s.t. blower <= [I; A] z <= bupper (m rows in all, the first 4 simple bounds);
