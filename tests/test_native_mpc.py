@@ -307,6 +307,25 @@ def test_lpv_mpc_second_start_points(fmus):
     assert (du <= 1e-6).mean() >= 0.7 and st.mean() <= 0.1, ((du <= 1e-6).mean(), st.mean())
 
 
+def test_fmu_state_restores_the_controller(fmus):
+    """fmi2Get/SetFMUstate and the serialised state bring back the controller's memory: the steps after a
+    restore repeat those after the save, bit for bit (also with the full-range model's speed slice)."""
+    meas, _ = python_loop(LpvMpc(SvmLpvModel.load(ART / "svm_lpv_1500rpm.npz"), MpcConfig()), 60, 2000.0)
+    for name, strings in (("LpvMPCNative", {"model": "svm_lpv_full_range"}), ("LinearMPCNative", {})):
+        inst = Native(fmus[name], strings=strings)
+        for x in meas[:30].tolist():
+            inst.step(tuple(x))
+        state = inst.f.getFMUstate()
+        blob = inst.f.serializeFMUstate(state)
+        first = [inst.step(tuple(x)) for x in meas[30:].tolist()]
+        inst.f.setFMUstate(state)
+        again = [inst.step(tuple(x)) for x in meas[30:].tolist()]
+        inst.f.setFMUstate(inst.f.deSerializeFMUstate(blob))
+        third = [inst.step(tuple(x)) for x in meas[30:].tolist()]
+        assert first == again == third, name
+        inst.close()
+
+
 # ---------------------------------------------------------------------------------------------- long
 _FLOOR_RUN = """
 import sys, numpy as np
