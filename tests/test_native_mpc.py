@@ -326,6 +326,56 @@ def test_fmu_state_restores_the_controller(fmus):
         inst.close()
 
 
+_ARENA_HARNESS = r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include "fmi2_cs.h"
+#include "fmu_vars.h"
+#include "mpc_core.h"
+int main(void) {
+    double vals[FMU_N_VARS];
+    for (unsigned i = 0; i < FMU_N_VARS; i++) vals[i] = FMU_MODEL.vars[i].start;
+    vals[VR_horizon] = 100;
+    vals[VR_nox_max_ppm] = 150; /* the NOx rows active: the most constraints in the working set */
+    Mpc *m = calloc(1, FMU_MODEL.data_size);
+    FMU_MODEL.start(m, vals);
+    if (FMU_MODEL.init(m, vals, NULL) != 0) return 2;
+    for (int k = 0; k < 300; k++) {
+        vals[VR_torque_ref_Nm] = 60 + (k * 37) % 290;
+        vals[VR_torque_Nm] = 20 + (k * 53) % 430;
+        vals[VR_p_man_kPa] = 80 + (k * 17) % 180;
+        vals[VR_nox_ppm] = (k * 71) % 900;
+        FMU_MODEL.step(m, vals, 0.0, 0.08, NULL);
+    }
+    printf("%zu %d %d\n", m->qp.arena_peak, m->qp.spilled, (int)sizeof(double) * MPC_QP_ARENA_DOUBLES);
+    return 0;
+}
+"""
+
+
+def test_qp_arena_suffices_at_the_largest_horizon(fmus, tmp_path):
+    """daqp's allocations at horizon 100 (the largest) with the NOx limit binding fit the fixed arena with
+    a margin (none spills to malloc)."""
+    import subprocess
+    import zipfile
+
+    from cosim.build import c_compiler
+
+    with zipfile.ZipFile(fmus["LpvMPCNative"]) as z:
+        for member in z.namelist():
+            if member.startswith("sources/") and not member.endswith("/"):
+                (tmp_path / member[8:]).parent.mkdir(parents=True, exist_ok=True)
+                (tmp_path / member[8:]).write_bytes(z.read(member))
+    (tmp_path / "harness.c").write_text(_ARENA_HARNESS)
+    top = [str(p) for p in tmp_path.glob("*.c")]
+    subprocess.run([c_compiler(), "-std=c99", "-O1", "-I", str(tmp_path), "-o", str(tmp_path / "h"), *top, "-lm"],
+                   check=True)
+    peak, spilled, cap = map(int, subprocess.run([str(tmp_path / "h")], check=True, capture_output=True,
+                                                 text=True).stdout.split())
+    print(f"daqp arena at horizon 100: peak {peak} of {cap} bytes, {spilled} spilled")
+    assert spilled == 0 and 0 < peak <= cap // 2, (peak, spilled, cap)
+
+
 # ---------------------------------------------------------------------------------------------- long
 _FLOOR_RUN = """
 import sys, numpy as np
