@@ -55,10 +55,15 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     **FULL_RANGE,
 }
 #: Rows on the native FMUs (C, no Python): label -> (controller FMU, plant FMU). Each gives the
-#: numbers of its Python twins' row (the C FMUs equal them: tests/test_native_twins.py); a row whose
-#: FMUs cannot be built here (no C compiler) is left out with a note.
+#: numbers of its Python twins' row: the plant, the BM and the linear MPC to rounding; the LPV-MPC
+#: to the Python core's own reproducibility floor (tests/test_native_twins.py, test_native_mpc.py,
+#: test_experiments_native.py). A row whose FMUs cannot be built here (no C compiler) is left out
+#: with a note.
 NATIVE_ROWS: dict[str, tuple[str, str]] = {
     "BM, all native (C plant + C BM)": ("BenchmarkECUNative", "EnginePlantNative"),
+    "LMPC (C)": ("LinearMPCNative", "EnginePlant"),
+    "LPV-MPC (C)": ("LpvMPCNative", "EnginePlant"),
+    "LPV-MPC, all native (C plant + C LPV-MPC)": ("LpvMPCNative", "EnginePlantNative"),
 }
 #: Controllers of the transient speed-and-load table (the C network equals the numpy one).
 TRANSIENT_RUNS: tuple[str, ...] = ("BM", "LMPC", "LPV-MPC", "LPV-MPC (full range)", "Imitative LPV-MPC",
