@@ -17,7 +17,7 @@ from cosim.master import simulate
 from cosim.scenario import closed_loop_scenario, load_scenario
 from cosim.ssp import export_ssp, run_in_libcosim
 
-NAMES = ("EnginePlantNative", "BenchmarkECUNative", "ImitationMPCNative")
+NAMES = ("EnginePlantNative", "BenchmarkECUNative", "ImitationMPCNative", "LinearMPCNative", "LpvMPCNative")
 ZERO = ("host_crashes", "hangs", "escaped_exceptions", "fatal_status", "bad_commands", "bad_outputs",
         "silent_rejections", "accepted_nonfinite", "corrupted_states")
 
