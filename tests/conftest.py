@@ -40,6 +40,16 @@ def native_fmu(project_fmus: dict[str, Path]) -> Path:
 
 
 @pytest.fixture(scope="session")
+def native_fmus(project_fmus: dict[str, Path]) -> dict[str, Path]:
+    """Every native FMU (``cosim.build.NATIVE``), built beside the Python FMUs; a C compiler is required."""
+    from cosim.build import NATIVE, build_any
+
+    out = {name: build_any(name, next(iter(project_fmus.values())).parent) for name in NATIVE}
+    assert all(out.values()), "a C compiler is needed to build the native FMUs"
+    return out
+
+
+@pytest.fixture(scope="session")
 def chost(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The plain C FMI host of the tests (``tests/native/chost.c``), compiled here."""
     import subprocess

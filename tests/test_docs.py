@@ -157,14 +157,14 @@ def test_the_check_command_fails_on_a_hand_edit(tmp_path, capsys):
     assert "imitation.md differs" in capsys.readouterr().out
 
 
-def test_the_main_job_tables_are_what_the_compare_gives(project_fmus, native_fmu, tmp_path):
+def test_the_main_job_tables_are_what_the_compare_gives(project_fmus, native_fmus, tmp_path):
     """The committed results tables and the README block against a fresh ``python -m cosim compare``
     on the shipped artifacts (in-process, the full 1200-cycle runs and the transient scenario)."""
     from cosim import experiments
 
     fmu_dir = tmp_path / "fmus"
     fmu_dir.mkdir()
-    for name, path in {**project_fmus, "ImitationMPCNative": native_fmu}.items():
+    for name, path in {**project_fmus, **native_fmus}.items():
         (fmu_dir / f"{name}.fmu").symlink_to(path)
     out = tmp_path / "compare"
     assert experiments.main(["--executor", "inprocess", "--fmu-dir", str(fmu_dir), "--out", str(out)]) == 0
@@ -275,14 +275,14 @@ def test_the_soi_sweeps_are_what_the_plant_gives(tmp_path):
 
 
 @pytest.mark.slow
-def test_the_speed_sweep_table_is_what_the_sweep_gives(project_fmus, native_fmu, tmp_path):
+def test_the_speed_sweep_table_is_what_the_sweep_gives(project_fmus, native_fmus, tmp_path):
     """The full-speed-range table against a fresh constant-speed sweep and compare (a few minutes
     in-process)."""
     from cosim import experiments
 
     fmu_dir = tmp_path / "fmus"
     fmu_dir.mkdir()
-    for name, path in {**project_fmus, "ImitationMPCNative": native_fmu}.items():
+    for name, path in {**project_fmus, **native_fmus}.items():
         (fmu_dir / f"{name}.fmu").symlink_to(path)
     common = ["--executor", "inprocess", "--fmu-dir", str(fmu_dir)]
     assert experiments.main([*common, "--out", str(tmp_path / "compare")]) == 0
