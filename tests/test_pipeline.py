@@ -15,7 +15,7 @@ def test_main_job_runs_every_controller_at_both_speeds(tmp_path):
     assert experiments.main(["--out", str(out), "--cycles", "200", "--transient-cycles", "250",
                              "--executor", "inprocess"]) == 0
     table = pd.read_csv(out / "results_table.csv")
-    labels = set(experiments.CONTROLLERS) | set(experiments.VARIANTS)
+    labels = set(experiments.CONTROLLERS) | set(experiments.VARIANTS) | set(experiments.NATIVE_ROWS)
     assert set(table.controller) == labels
     assert set(table.scenario) == {"1500rpm", "1200rpm", experiments.TRANSIENT.name}
     trans = table[table.scenario == experiments.TRANSIENT.name]
