@@ -87,7 +87,7 @@ class FmuSpec:
 ART = "controllers_fmu/artifacts"
 _CTRL = ("controllers_fmu/__init__.py", "controllers_fmu/base.py")
 _MPC = (*SHELL, *_CTRL,
-        *(f"controllers_fmu/lpv/{m}.py" for m in ("__init__", "_io", "arx", "kernel", "metrics", "svm")),
+        *(f"controllers_fmu/lpv/{m}.py" for m in ("__init__", "_io", "arx", "chebyshev", "kernel", "metrics", "svm")),
         *(f"controllers_fmu/mpc/{m}.py" for m in ("__init__", "config", "controller", "fastpath", "problem",
                                                  "fmu_shell", "fmu_parameters")))
 SPECS: dict[str, FmuSpec] = {

@@ -312,6 +312,11 @@ def _dvec(name: str, v: object) -> str:
     return f"static const double {name}[{len(vals)}] = {{" + ", ".join(_c(x) for x in vals) + "};\n"
 
 
+def _ivec(name: str, v: object) -> str:
+    vals = [int(x) for x in np.ravel(np.asarray(v))]
+    return f"static const int {name}[{len(vals)}] = {{" + ", ".join(map(str, vals)) + "};\n"
+
+
 def benchmark_sources(maps_path: Path = DEFAULT_MAPS) -> dict[str, str]:
     """The benchmark ECU's calibration (maps, smoke limiter, rate limits, command box) as C:
     ``benchmark_maps.h``. Read with the core's own loader, so the numbers are the ones it uses."""
@@ -440,22 +445,43 @@ def lpv_sources(path: Path = DEFAULT_LPV, alternatives: tuple[Path, ...] = DEFAU
             raise ValueError(f"{p}: the C MPC takes 2 scheduling inputs and at most 256 centres")
         if model.exogenous and tuple(model.exogenous) != ("speed_rpm",):
             raise ValueError(f"{p}: scheduled on {model.exogenous}, the C MPC knows speed_rpm only")
-        lines += [f"/* {p.stem}: {kern.n_centers} centres */",
-                  _dvec(f"MPC_E{t}", kern._e).rstrip(), _dvec(f"MPC_W{t}", kern._wt).rstrip(),
-                  _dvec(f"MPC_C{t}", kern.centers).rstrip()]
+        cheb = getattr(kern, "basis", "rbf") == "chebyshev"
         exo = "0, NULL, 0.0, 1.0, 0.0, 0.0"
+        tail = "0, NULL, 0, NULL, {1.0, 1.0}"
+        if cheb:
+            deg_all = model.centers.astype(int)
+            lines += [f"/* {p.stem}: Chebyshev basis, {kern.n_centers} basis functions */",
+                      _dvec(f"MPC_W{t}", kern._wt).rstrip(), _ivec(f"MPC_D{t}", kern.degrees).rstrip()]
+            e_ref, c_ref, sigma = "NULL", "NULL", 0.0
+            gscale, hscale = [0.0, 0.0], [0.0] * 4
+            dx = "NULL"
+            if model.exogenous:
+                col = int(np.flatnonzero(model.p_index >= N_U)[0])
+                lines.append(_ivec(f"MPC_DX{t}", deg_all[:, col]).rstrip())
+                dx = f"MPC_DX{t}"
+            tail = (f"1, MPC_D{t}, {int(deg_all.max())}, {dx}, "
+                    f"{{{_c(kern._inv_scale_l[0])}, {_c(kern._inv_scale_l[1])}}}")
+        else:
+            lines += [f"/* {p.stem}: {kern.n_centers} centres */",
+                      _dvec(f"MPC_E{t}", kern._e).rstrip(), _dvec(f"MPC_W{t}", kern._wt).rstrip(),
+                      _dvec(f"MPC_C{t}", kern.centers).rstrip()]
+            e_ref, c_ref, sigma = f"MPC_E{t}", f"MPC_C{t}", kern.sigma
+            gscale, hscale = kern._gscale_l, list(np.ravel(kern._hscale_l))
         if model.exogenous:
             col = int(np.flatnonzero(model.p_index >= N_U)[0])
             lo, hi = model.exogenous_range()
-            lines.append(_dvec(f"MPC_CX{t}", model.centers[:, col]).rstrip())
-            exo = (f"1, MPC_CX{t}, {_c(model.p_offset[col])}, {_c(model.p_scale[col])}, {_c(lo[0])}, "
+            cx = "NULL"
+            if not cheb:
+                lines.append(_dvec(f"MPC_CX{t}", model.centers[:, col]).rstrip())
+                cx = f"MPC_CX{t}"
+            exo = (f"1, {cx}, {_c(model.p_offset[col])}, {_c(model.p_scale[col])}, {_c(lo[0])}, "
                    f"{_c(hi[0])}")
         pi = [int(i) for i in kern.p_index]
         entries.append(
-            f'    {{"{p.stem}", {kern.n_centers}, {{{pi[0]}, {pi[1]}}}, {_c(kern.sigma)}, '
+            f'    {{"{p.stem}", {kern.n_centers}, {{{pi[0]}, {pi[1]}}}, {_c(sigma)}, '
             f"{{{_c(kern.p_offset[0])}, {_c(kern.p_offset[1])}}}, {{{_c(kern.p_scale[0])}, {_c(kern.p_scale[1])}}}, "
-            f"MPC_E{t}, MPC_W{t}, MPC_C{t}, {{{_c(kern._gscale_l[0])}, {_c(kern._gscale_l[1])}}}, "
-            f"{{{', '.join(_c(x) for x in np.ravel(kern._hscale_l))}}}, {exo}}},")
+            f"{e_ref}, MPC_W{t}, {c_ref}, {{{_c(gscale[0])}, {_c(gscale[1])}}}, "
+            f"{{{', '.join(_c(x) for x in hscale)}}}, {exo}, {tail}}},")
     lines += [f"#define MPC_N_KERNELS {len(paths)}",
               f'#define MPC_KERNEL_NAMES "{", ".join(repr(p.stem) for p in paths)}"',
               "static const MpcKernel MPC_KERNELS[MPC_N_KERNELS] = {", *entries, "};", "#endif", ""]

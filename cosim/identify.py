@@ -44,8 +44,10 @@ import pandas as pd
 from controllers_fmu.base import INPUT_NAMES, STATE_NAMES
 from controllers_fmu.lpv import (
     ArxModel,
+    ChebLpvProblem,
     LpvProblem,
     SvmLpvModel,
+    cancellation_factor,
     fit_arx,
     fit_speed_arx,
     nrmse,
@@ -158,8 +160,14 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--objective", choices=["free_run", "one_step"], default="free_run")
     ap.add_argument("--shared-gamma", action="store_true", help="one γ for all states (default: one per state)")
     ap.add_argument("--sampler", choices=["tpe", "gp"], default="tpe")
+    ap.add_argument("--basis", choices=["chebyshev", "rbf"], default="chebyshev",
+                    help="kernel of the LS-SVM: chebyshev (polynomial kernel in a Chebyshev basis, the default: "
+                         "well conditioned, the same model on every machine) or rbf (the paper's RBF kernel, "
+                         "whose optimum cancels 9 digits: docs/identification.md)")
+    ap.add_argument("--max-degree", type=int, default=4,
+                    help="chebyshev: largest total degree the search may choose (default 4)")
     ap.add_argument("--centers", type=int, default=200,
-                    help="Nyström landmarks (0: dense dual over all training samples)")
+                    help="rbf: Nyström landmarks (0: dense dual over all training samples)")
     ap.add_argument("--no-dense-check", action="store_true",
                     help="skip refitting the dense dual at the best hyperparameters for comparison")
     ap.add_argument("--p-index", type=int, nargs="+", default=None,
@@ -325,8 +333,11 @@ def _print_summary(a: argparse.Namespace, metrics: dict[str, Any], res: Any, svm
     for lab, ours, theirs in (("A", Ab, PAPER_ARX_A), ("B", Bb, PAPER_ARX_B)):
         for r1, r2 in zip(_fmt_matrix(ours), _fmt_matrix(theirs), strict=True):
             print(f"  {lab} ours {r1:40s} paper {r2}")
-    print(f"\nbest γ = {np.array2string(np.asarray(res.gamma), precision=3)}, σ = {res.sigma:.4g}, J = {res.value:.4g} "
-          f"(trial {metrics['hyperparameters']['best_trial']} of {a.trials}); centres {svm.n_centers}")
+    shape = f"degree {res.degree}" if res.degree is not None else f"σ = {res.sigma:.4g}"
+    print(f"\nbest γ = {np.array2string(np.asarray(res.gamma), precision=3)}, {shape}, J = {res.value:.4g} "
+          f"(trial {metrics['hyperparameters']['best_trial']} of {a.trials}); {svm.basis} basis, "
+          f"{svm.n_centers} basis functions; cancellation factor on the test data "
+          f"{metrics['cancellation_factor_test']:.3g}")
     print("timing [s]: " + ", ".join(f"{k} {v:.3g}" for k, v in timing.items()))
     print(f"artifacts: {', '.join(map(str, paths))}\nresults: {out}")
 
@@ -366,7 +377,11 @@ def _main(argv: list[str]) -> int:
     # ---- 2b. SVM-LPV with Bayesian optimisation
     t0 = time.perf_counter()
     n_centers = a.centers if a.centers > 0 else None
-    prob = LpvProblem(x, u, xn, p_index=tuple(a.p_index), n_centers=n_centers, exogenous=exo)
+    if a.basis == "chebyshev":
+        prob: Any = ChebLpvProblem(x, u, xn, p_index=tuple(a.p_index), max_degree=a.max_degree, exogenous=exo)
+        n_centers = None
+    else:
+        prob = LpvProblem(x, u, xn, p_index=tuple(a.p_index), n_centers=n_centers, exogenous=exo)
     timing["svm_prepare_s"] = time.perf_counter() - t0
     res = _search_svm_lpv(a, prob, traj["val"])
     timing["bo_s"] = res.seconds
@@ -374,7 +389,10 @@ def _main(argv: list[str]) -> int:
     svm = res.model
     svm.meta.update(meta)
     t0 = time.perf_counter()
-    prob.fit(res.gamma, res.sigma * (1 + 1e-12))  # a fresh fit (no cached features) for the timing
+    if a.basis == "chebyshev":
+        prob.fit(res.gamma, res.degree)
+    else:
+        prob.fit(res.gamma, res.sigma * (1 + 1e-12))  # a fresh fit (no cached features) for the timing
     timing["svm_fit_s"] = time.perf_counter() - t0
 
     # ---- 3. evaluation
@@ -404,7 +422,8 @@ def _main(argv: list[str]) -> int:
     Ab, Bb = arx_in_bar(arx_1500)
     metrics.update({
         "paper_nrmse_test": PAPER_NRMSE,
-        "hyperparameters": {"gamma": res.gamma, "sigma": res.sigma, "best_J": res.value, "n_trials": a.trials,
+        "hyperparameters": {"gamma": res.gamma, "sigma": res.sigma, "degree": res.degree, "basis": a.basis,
+                            "best_J": res.value, "n_trials": a.trials,
                             "objective": a.objective,
                             "best_trial": svm.meta["hyperparameter_search"]["best_trial"]},
         "n_centers": svm.n_centers, "n_train": int(len(x)), "data_ranges": ranges,
@@ -414,6 +433,8 @@ def _main(argv: list[str]) -> int:
     })
 
     # ---- artifacts, figures, report
+    metrics["cancellation_factor_test"] = cancellation_factor(svm, Xt, Ut)
+    svm.meta["cancellation_factor_test"] = metrics["cancellation_factor_test"]
     svm.meta["test_nrmse_free_run"] = metrics["models"]["svm_lpv"]["test"]["free_run"]
     arx.meta["test_nrmse_free_run"] = metrics["models"]["arx"]["test"]["free_run"]
     if a.full_range:  # the unseen constant-speed runs as well

@@ -239,3 +239,32 @@ def test_corrupt_or_missing_artifact_error_names_the_file(tmp_path):
         ArxModel.load(tmp_path / "m.npz")
     with _pytest.raises(ValueError, match="missing.npz"):
         ArxModel.load(tmp_path / "missing.npz")
+
+
+def test_identify_scores_the_search_on_the_validation_set_only(tmp_path, monkeypatch):
+    """The identification's own path (cosim.identify) hands the Bayesian search the validation run, not
+    the training or the test run: a search scored on the training data (or the test data) fails here.
+    The spy records what the search is scored on; the sets are told apart by their seeds' data."""
+    import pandas as pd
+
+    import controllers_fmu.lpv.search as search
+    from cosim.identify import main, trajectory
+
+    seen = []
+    real = search.optimize_hyperparameters
+
+    def spy(problem, validation, **kw):
+        seen.append([(np.array(X), np.array(U)) for X, U in validation])
+        return real(problem, validation, **kw)
+
+    monkeypatch.setattr(search, "optimize_hyperparameters", spy)
+    out = tmp_path / "id"
+    assert main(["--quick", "--source", "synthetic", "--trials", "2", "--out", str(out)]) == 0
+    assert len(seen) == 1 and len(seen[0]) == 1
+    data = pd.read_csv(out / "data.csv")
+    sets = {k: trajectory(data[data["set"] == k].drop(columns="set").reset_index(drop=True), 20)[:2]
+            for k in ("train", "val", "test")}
+    X, U = seen[0][0]
+    assert np.array_equal(X, sets["val"][0]) and np.array_equal(U, sets["val"][1])
+    for k in ("train", "test"):
+        assert X.shape != sets[k][0].shape or not np.array_equal(X, sets[k][0]), f"the search was scored on {k}"

@@ -234,7 +234,10 @@ class ImitationController:
         self.n_hidden = nh
         # FC1 with input normalisation folded: W1 (x - m)/s + b1 = (W1/s) x + (b1 - (W1/s) m)
         w1n = w1 / in_std[None, :]
-        self._w1 = np.ascontiguousarray(np.hstack([w1n, (b1 - w1n @ in_mean)[:, None]]))
+        shift = w1n[:, 0] * in_mean[0]  # W1n m, term after term (no BLAS: the same bits on every CPU)
+        for j in range(1, w1n.shape[1]):
+            shift = shift + w1n[:, j] * in_mean[j]
+        self._w1 = np.ascontiguousarray(np.hstack([w1n, (b1 - shift)[:, None]]))
         i, f, g, o = (slice(k * nh, (k + 1) * nh) for k in range(4))
         wg = np.hstack([wih, whh, bl[:, None]])
         if self.use_scipy:
@@ -329,29 +332,40 @@ class ImitationController:
 
     def _make_forward(self) -> Callable[[], np.ndarray]:
         """Build the per-step function as a closure over the buffers (free
-        variables load faster than attributes): 12 numpy calls per step with
-        scipy's ``expit``, 14 with numpy alone (15 if the clamp is needed)."""
-        dot, mul, sub, add, tanh, maximum = (
-            np.dot, np.multiply, np.subtract, np.add, np.tanh, np.maximum,
+        variables load faster than attributes): 16 numpy calls per step with
+        scipy's ``expit``, 18 with numpy alone (19 if the clamp is needed); the four mat-vecs are a
+        multiply and a sequential reduction each, so every CPU gives the same bits."""
+        mul, sub, add, tanh, maximum = (
+            np.multiply, np.subtract, np.add, np.tanh, np.maximum,
         )
+        reduce = np.add.reduce
+
+        def sdot(wt: np.ndarray, col: np.ndarray, buf: np.ndarray, out: np.ndarray) -> None:
+            """out = wtᵀ col with every sum term after term (numpy's reduction along axis 0): not BLAS,
+            whose kernels sum in another order on every CPU class (docs/numerics.md)."""
+            mul(wt, col, out=buf)
+            reduce(buf, axis=0, out=out)
+
         exp, divide, minimum, expit = np.exp, np.divide, np.minimum, _expit
         ones_z, numer_z, cap_z = self._ones_z, self._numer_z, self._cap_z
         clamp, scipy_path, relu = self._clamp, self.use_scipy, self._relu
-        w1, wg, w3, w4 = self._w1, self._wg, self._w3, self._w4
+        w1, wg, w3, w4 = (np.ascontiguousarray(a.T) for a in (self._w1, self._wg, self._w3, self._w4))
+        b1, bg, b3, b4 = (np.empty_like(a) for a in (w1, wg, w3, w4))
         x, v, z, gc, p, t, w, y = (
             self._x, self._v, self._z, self._gc, self._p, self._t, self._w, self._y,
         )
         a1, h, h1, a3, c, g = self._a1, self._h, self._h1, self._a3, self._c, self._g
         zif, zo, zgp, zgm, p0, p1 = self._zif, self._zo, self._zgp, self._zgm, self._p0, self._p1
         zero1, zero3 = self._zero1, self._zero3
+        xc, vc, h1c, wc = x[:, None], v[:, None], h1[:, None], w[:, None]
 
         def forward() -> np.ndarray:
-            dot(w1, x, out=a1)
+            sdot(w1, xc, b1, a1)
             if relu:
                 maximum(a1, zero1, out=a1)
             else:
                 tanh(a1, out=a1)
-            dot(wg, v, out=z)
+            sdot(wg, vc, bg, z)
             if scipy_path:
                 expit(z, out=z)  # i, f, o, σ(2 z_g), σ(-2 z_g)
             else:
@@ -365,12 +379,12 @@ class ImitationController:
             add(p0, p1, out=c)  # c' = f c + i g
             tanh(c, out=t)
             mul(zo, t, out=h)  # h' = o tanh(c')
-            dot(w3, h1, out=a3)
+            sdot(w3, h1c, b3, a3)
             if relu:
                 maximum(a3, zero3, out=a3)
             else:
                 tanh(a3, out=a3)
-            dot(w4, w, out=y)
+            sdot(w4, wc, b4, y)
             return y
 
         return forward

@@ -85,6 +85,8 @@ class RbfKernel:
     The point methods are not re-entrant across threads (one preallocated buffer).
     """
 
+    basis = "rbf"
+
     def __init__(self, centers: np.ndarray, sigma: float, p_offset: np.ndarray, p_scale: np.ndarray,
                  p_index: Sequence[int] | np.ndarray, w: np.ndarray) -> None:
         c = np.asarray(centers, dtype=float)
@@ -273,3 +275,16 @@ class RbfKernel:
     def vec_batch(self, P: np.ndarray) -> np.ndarray:
         """v for each row of P, shape (T, 21)."""
         return self.values_batch(P) @ self.w
+
+
+def kernel_from_form(kf: dict[str, Any]) -> Any:
+    """The evaluator of a ``kernel_form()`` dict: :class:`RbfKernel` (``basis`` "rbf", the default) or
+    :class:`.chebyshev.ChebKernel` (``basis`` "chebyshev"); both have the same methods."""
+    basis = kf.get("basis", "rbf")
+    if basis == "chebyshev":
+        from .chebyshev import ChebKernel
+
+        return ChebKernel.from_form(kf)
+    if basis != "rbf":
+        raise ValueError(f"unknown basis {basis!r} in the kernel form")
+    return RbfKernel.from_form(kf)

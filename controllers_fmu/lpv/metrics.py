@@ -38,6 +38,18 @@ def nrmse(y_true: np.ndarray, y_pred: np.ndarray) -> np.ndarray:
     return out
 
 
+def matvec(A: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``A @ x`` over the last axes (stacked: ``A`` (..., n, m), ``x`` (..., m)), every sum term after term
+    from the first: no BLAS, no einsum, so the same bits on every CPU and OpenBLAS kernel
+    (docs/numerics.md)."""
+    A = np.asarray(A, dtype=float)
+    x = np.asarray(x, dtype=float)
+    acc = A[..., 0] * x[..., None, 0]
+    for j in range(1, A.shape[-1]):
+        acc = acc + A[..., j] * x[..., None, j]
+    return acc
+
+
 def simulate(model: Any, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
     """Free-run simulation: x(k+1) = A(p(k)) x(k) + B(p(k)) u(k) + c(p(k)), own predictions fed back.
 
@@ -56,14 +68,14 @@ def simulate(model: Any, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
     X[0] = x
     if getattr(model, "schedules_on_u_only", False) and hasattr(model, "matrices_batch"):
         A, B, c = model.matrices_batch(model.scheduling_batch(U))
-        Bu = np.einsum("kij,kj->ki", B, U[:, : B.shape[-1]]) + c
+        Bu = matvec(B, U[:, : B.shape[-1]]) + c
         for k in range(T):
-            x = A[k] @ x + Bu[k]
+            x = matvec(A[k], x) + Bu[k]
             X[k + 1] = x
         return X
     for k in range(T):
         A, B, c = model.matrices(model.scheduling(x, U[k]))
-        x = A @ x + B @ U[k][: B.shape[-1]] + c
+        x = matvec(A, x) + matvec(B, U[k][: B.shape[-1]]) + c
         X[k + 1] = x
     return X
 
@@ -76,4 +88,4 @@ def one_step(model: Any, X: np.ndarray, U: np.ndarray) -> np.ndarray:
     """
     U = np.atleast_2d(np.asarray(U, dtype=float))
     A, B, c = model.matrices_batch(model.scheduling_batch(U))
-    return np.einsum("kij,kj->ki", A, X[:-1]) + np.einsum("kij,kj->ki", B, U[:, : B.shape[-1]]) + c
+    return matvec(A, X[:-1]) + matvec(B, U[:, : B.shape[-1]]) + c

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from .metrics import one_step, simulate
-from .svm import LpvProblem, SvmLpvModel
+from .svm import ChebLpvProblem, LpvProblem, SvmLpvModel
 
 #: Objective value given to a trial whose model diverges or fails.
 J_FAIL = 1e3
@@ -35,11 +35,12 @@ class SearchResult:
     """Outcome of the search: best hyperparameters, model and per-trial history."""
 
     gamma: list[float]
-    sigma: float
+    sigma: float | None  #: the RBF width (None for the Chebyshev kernel)
     value: float
     model: SvmLpvModel
     history: list[dict[str, Any]] = field(default_factory=list)
     seconds: float = 0.0
+    degree: int | None = None  #: the Chebyshev kernel's total degree (None for the RBF kernel)
 
 
 def validation_cost(model: Any, segments: Sequence[tuple[np.ndarray, np.ndarray]],
@@ -64,7 +65,7 @@ def validation_cost(model: Any, segments: Sequence[tuple[np.ndarray, np.ndarray]
 
 
 def optimize_hyperparameters(
-    problem: LpvProblem,
+    problem: LpvProblem | ChebLpvProblem,
     validation: Sequence[tuple[np.ndarray, np.ndarray]],
     *,
     n_trials: int = 100,
@@ -76,7 +77,8 @@ def optimize_hyperparameters(
     sampler: str = "tpe",
     callback: Callable[[dict[str, Any]], None] | None = None,
 ) -> SearchResult:
-    """Seeded Bayesian optimisation of (γ, σ) minimising the validation cost J.
+    """Seeded Bayesian optimisation of (γ, σ) (RBF kernel) or (γ, degree) (Chebyshev kernel, the
+    degree an integer in [1, ``problem.max_degree``]) minimising the validation cost J.
 
     Returns the best model refitted at the best trial's hyperparameters and
     the history (trial, value, best_so_far, gamma, sigma, seconds) for the
@@ -98,11 +100,16 @@ def optimize_hyperparameters(
     t0 = time.perf_counter()
     best = math.inf
 
+    cheb = getattr(problem, "basis", "rbf") == "chebyshev"
+    shape = "degree" if cheb else "sigma"
+
     def params_of(trial: Any) -> tuple[list[float], float]:
         if per_state_gamma:
             g = [10.0 ** trial.suggest_float(f"log10_gamma_{i}", *log10_gamma) for i in range(3)]
         else:
             g = [10.0 ** trial.suggest_float("log10_gamma", *log10_gamma)] * 3
+        if cheb:
+            return g, trial.suggest_int("degree", 1, problem.max_degree)
         return g, 10.0 ** trial.suggest_float("log10_sigma", *log10_sigma)
 
     def f(trial: Any) -> float:
@@ -114,7 +121,7 @@ def optimize_hyperparameters(
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
             J = J_FAIL
         best = min(best, J)
-        rec = {"trial": trial.number, "value": J, "best_so_far": best, "gamma": g, "sigma": s,
+        rec = {"trial": trial.number, "value": J, "best_so_far": best, "gamma": g, shape: s,
                "seconds": time.perf_counter() - ts}
         history.append(rec)
         if callback is not None:
@@ -127,7 +134,10 @@ def optimize_hyperparameters(
                                       "seed": seed, "n_trials": n_trials, "objective": objective,
                                       "per_state_gamma": per_state_gamma, "best_trial": bt["trial"],
                                       "best_value": bt["value"], "log10_gamma_bounds": list(log10_gamma),
-                                      "log10_sigma_bounds": list(log10_sigma),
+                                      **({"degree_bounds": [1, problem.max_degree]} if cheb
+                                         else {"log10_sigma_bounds": list(log10_sigma)}),
                                       "cost": "mean over validation samples and states of ((x_hat - x)/std_val)^2"}}
-    model = problem.fit(bt["gamma"], bt["sigma"], meta)
+    model = problem.fit(bt["gamma"], bt[shape], meta)
+    if cheb:
+        return SearchResult(bt["gamma"], None, bt["value"], model, history, time.perf_counter() - t0, bt["degree"])
     return SearchResult(bt["gamma"], bt["sigma"], bt["value"], model, history, time.perf_counter() - t0)

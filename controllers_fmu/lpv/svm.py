@@ -77,10 +77,15 @@ import numpy as np
 from scipy.linalg import cho_factor, cho_solve, eigh
 
 from ._io import load_arrays, save_arrays
+from .chebyshev import ChebKernel, basis_values, seq_sum0, total_degree_indices
 from .kernel import RbfKernel, gram, sqdist
+from .metrics import matvec
 
 N_X = 3
 N_U = 3
+#: the bases of the kernel form: the paper's RBF kernel (:mod:`.kernel`) and the Chebyshev polynomial
+#: kernel (:mod:`.chebyshev`), which the identification uses by default (docs/identification.md)
+BASES = ("rbf", "chebyshev")
 
 
 @dataclass(frozen=True)
@@ -156,7 +161,10 @@ class SvmLpvModel:
 
     def __init__(self, centers: np.ndarray, sigma: float, p_offset: np.ndarray, p_scale: np.ndarray,
                  p_index: tuple[int, ...] | np.ndarray, WA: np.ndarray, WB: np.ndarray, Wc: np.ndarray,
-                 meta: dict[str, Any] | None = None):
+                 meta: dict[str, Any] | None = None, basis: str = "rbf"):
+        if basis not in BASES:
+            raise ValueError(f"unknown basis {basis!r}: choose one of {', '.join(BASES)}")
+        self.basis = basis
         self.centers = np.ascontiguousarray(centers, dtype=float)
         self.sigma = float(sigma)
         self.p_offset = np.asarray(p_offset, float).reshape(-1)
@@ -166,8 +174,14 @@ class SvmLpvModel:
         self.WB = np.asarray(WB, float)
         self.Wc = np.asarray(Wc, float)
         self.meta: dict[str, Any] = dict(meta or {})
-        self.kernel = RbfKernel(self.centers, self.sigma, self.p_offset, self.p_scale, self.p_index,
-                                np.hstack([self.WA, self.WB, self.Wc]))
+        self.kernel = self._kernel(self.centers, self.p_offset, self.p_scale, self.p_index,
+                                   np.hstack([self.WA, self.WB, self.Wc]))
+
+    def _kernel(self, centers: np.ndarray, p_offset: np.ndarray, p_scale: np.ndarray, p_index: np.ndarray,
+                w: np.ndarray) -> RbfKernel | ChebKernel:
+        if self.basis == "chebyshev":
+            return ChebKernel(centers, p_offset, p_scale, p_index, w)
+        return RbfKernel(centers, self.sigma, p_offset, p_scale, p_index, w)
 
     @property
     def n_centers(self) -> int:
@@ -193,16 +207,18 @@ class SvmLpvModel:
             raise ValueError(f"need {len(self.exogenous)} finite exogenous values {self.exogenous}, got {values!r}")
         exo = self.p_index >= N_U
         ps = (w[self.p_index[exo] - N_U] - self.p_offset[exo]) / self.p_scale[exo]
+        if self.basis == "chebyshev":  # f_j = Π_e T_{d_je}(ps_e) (chebyshev.py)
+            return basis_values(ps[None, :], self.centers[:, exo].astype(int))[0]
         d = self.centers[:, exo] - ps
         return np.exp(-(d * d).sum(1) / (2.0 * self.sigma))
 
-    def u_kernel(self) -> RbfKernel:
+    def u_kernel(self) -> RbfKernel | ChebKernel:
         """The kernel over the u-columns of the centres with the unscaled weights: with
         ``.scaled(exogenous_factors(w))`` it is the kernel of ``at_exogenous(w)`` (the MPC's
         per-cycle re-slicing, without rebuilding a model)."""
         keep = self.p_index < N_U
-        return RbfKernel(self.centers[:, keep], self.sigma, self.p_offset[keep], self.p_scale[keep],
-                         self.p_index[keep], np.hstack([self.WA, self.WB, self.Wc]))
+        return self._kernel(self.centers[:, keep], self.p_offset[keep], self.p_scale[keep], self.p_index[keep],
+                            np.hstack([self.WA, self.WB, self.Wc]))
 
     def at_exogenous(self, values: np.ndarray | list[float] | tuple[float, ...]) -> SvmLpvModel:
         """The exact model at fixed exogenous values (e.g. ``[speed_rpm]``), scheduled on u alone.
@@ -218,7 +234,7 @@ class SvmLpvModel:
         w = np.asarray(values, float).reshape(-1)
         meta = {**self.meta, "exogenous": [], "exogenous_values": dict(zip(self.exogenous, w.tolist(), strict=True))}
         return SvmLpvModel(self.centers[:, keep], self.sigma, self.p_offset[keep], self.p_scale[keep],
-                           self.p_index[keep], self.WA * f, self.WB * f, self.Wc * f, meta)
+                           self.p_index[keep], self.WA * f, self.WB * f, self.Wc * f, meta, self.basis)
 
     def at_speed(self, speed_rpm: float) -> SvmLpvModel:
         """:meth:`at_exogenous` for a model whose one exogenous signal is ``speed_rpm``."""
@@ -240,7 +256,7 @@ class SvmLpvModel:
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """One cycle x(k+1) = A(p) x + B(p) u + c(p) with p = scheduling(x, u)."""
         A, B, c = self.matrices(self.scheduling(x, u))
-        return A @ np.asarray(x, float) + B @ np.asarray(u, float)[:N_U] + c
+        return matvec(A, np.asarray(x, float)) + matvec(B, np.asarray(u, float)[:N_U]) + c
 
     def linearize(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Exact first-order expansion of x(k+1) = f(x, u) including the dependence of p on u.
@@ -254,7 +270,7 @@ class SvmLpvModel:
         u = np.asarray(u, float)
         v, g = self.kernel.vec_and_grad(u)  # g[q, k] = dv_q/du_k
         A, B, c = v[:9].reshape(3, 3), v[9:18].reshape(3, 3), v[18:21]
-        f = A @ x + B @ u + c
+        f = matvec(A, x) + matvec(B, u[:N_U]) + c
         dA = g[:9].reshape(3, 3, N_U)  # [r, c, k]
         dB = g[9:18].reshape(3, 3, N_U)
         Fu = B + np.einsum("rck,c->rk", dA, x) + np.einsum("rck,c->rk", dB, u) + g[18:21]
@@ -284,7 +300,7 @@ class SvmLpvModel:
         """
         return {"centers": self.centers.copy(), "sigma": self.sigma, "p_offset": self.p_offset.copy(),
                 "p_scale": self.p_scale.copy(), "p_index": self.p_index.copy(),
-                "WA": self.WA.copy(), "WB": self.WB.copy(), "Wc": self.Wc.copy()}
+                "WA": self.WA.copy(), "WB": self.WB.copy(), "Wc": self.Wc.copy(), "basis": self.basis}
 
     # --- persistence -------------------------------------------------------
     def save(self, path: str | Path) -> Path:
@@ -292,7 +308,7 @@ class SvmLpvModel:
         arrays = {"centers": self.centers, "sigma": np.array(self.sigma), "p_offset": self.p_offset,
                   "p_scale": self.p_scale, "p_index": self.p_index.astype(float),
                   "WA": self.WA, "WB": self.WB, "Wc": self.Wc}
-        meta = {"model": "SvmLpvModel", **self.meta, "n_centers": self.n_centers}
+        meta = {"model": "SvmLpvModel", **self.meta, "n_centers": self.n_centers, "basis": self.basis}
         return save_arrays(path, arrays, meta)
 
     @classmethod
@@ -301,7 +317,7 @@ class SvmLpvModel:
         if meta.get("model") != "SvmLpvModel":
             raise ValueError(f"{path}: not an SvmLpvModel artifact (model={meta.get('model')!r})")
         return cls(a["centers"], float(a["sigma"]), a["p_offset"], a["p_scale"],
-                   a["p_index"].astype(int), a["WA"], a["WB"], a["Wc"], meta)
+                   a["p_index"].astype(int), a["WA"], a["WB"], a["Wc"], meta, str(meta.get("basis", "rbf")))
 
 
 def _physical(G: np.ndarray, sc: LpvScaling) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -309,7 +325,7 @@ def _physical(G: np.ndarray, sc: LpvScaling) -> tuple[np.ndarray, np.ndarray, np
     sx, su = sc.x_scale, sc.u_scale
     GA = G[:, :, :N_X] * sx[None, :, None] / sx[None, None, :]
     GB = G[:, :, N_X:N_X + N_U] * sx[None, :, None] / su[None, None, :]
-    Gc = G[:, :, -1] * sx[None, :] * sc.w0 - GA @ sc.x_off - GB @ sc.u_off
+    Gc = G[:, :, -1] * sx[None, :] * sc.w0 - matvec(GA, sc.x_off) - matvec(GB, sc.u_off)
     M = G.shape[0]
     return GA.reshape(M, N_X * N_X), GB.reshape(M, N_X * N_U), Gc
 
@@ -432,3 +448,144 @@ def fit_svm_lpv(x: np.ndarray, u: np.ndarray, x_next: np.ndarray, *, gamma: floa
     """
     prob = LpvProblem(x, u, x_next, p_index=p_index, n_centers=n_centers, w0=w0, exogenous=exogenous)
     return prob.fit(gamma, sigma, meta)
+
+
+# --------------------------------------------------------------------------- Chebyshev polynomial kernel
+def _fsum_gram(F: np.ndarray, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(FᵀF, FᵀY) with every entry the correctly rounded sum of its products (``math.fsum``): the same
+    bits whatever the order, the BLAS or the CPU (docs/numerics.md)."""
+    import math
+
+    n = F.shape[1]
+    cols = [F[:, i] for i in range(n)]
+    H = np.empty((n, n))
+    for i in range(n):
+        for j in range(i, n):
+            H[i, j] = H[j, i] = math.fsum((cols[i] * cols[j]).tolist())
+    b = np.array([[math.fsum((cols[i] * Y[:, r]).tolist()) for r in range(Y.shape[1])] for i in range(n)])
+    return H, b
+
+
+def det_cholesky_solve(H: np.ndarray, b: np.ndarray, refine: int = 2) -> np.ndarray:
+    """Solve the SPD system H w = b (b (n,) or (n, r)) by Cholesky with every inner sum sequential
+    (:func:`.chebyshev.seq_sum0`) and ``refine`` steps of iterative refinement on ``math.fsum``
+    residuals: no LAPACK, no BLAS, so the same bits on every machine. Raises LinAlgError when H is not
+    positive definite to working precision."""
+    import math
+
+    H = np.asarray(H, dtype=float)
+    n = H.shape[0]
+    U = np.zeros((n, n))  # U = Lᵀ: U[k, i] = L[i, k], so the sums over k run along axis 0
+    for j in range(n):
+        col = U[:j, j]
+        d = H[j, j] - float(seq_sum0(col * col)) if j else H[j, j]
+        if not d > 0.0:
+            raise np.linalg.LinAlgError(f"matrix not positive definite at pivot {j}")
+        ljj = math.sqrt(d)
+        U[j, j] = ljj
+        if j + 1 < n:
+            s = seq_sum0(U[:j, j + 1:] * col[:, None]) if j else np.zeros(n - j - 1)
+            U[j, j + 1:] = (H[j, j + 1:] - s) / ljj
+
+    def solve(r: np.ndarray) -> np.ndarray:
+        y = np.zeros_like(r)
+        for i in range(n):  # L y = r, L[i, k] = U[k, i]
+            y[i] = (r[i] - (seq_sum0(U[:i, i, None] * y[:i]) if i else 0.0)) / U[i, i]
+        x = np.zeros_like(r)
+        for i in range(n - 1, -1, -1):  # U x = y
+            x[i] = (y[i] - (seq_sum0(U[i, i + 1:, None] * x[i + 1:]) if i + 1 < n else 0.0)) / U[i, i]
+        return x
+
+    b2 = np.asarray(b, dtype=float).reshape(n, -1)
+    x = solve(b2)
+    rows = [H[i] for i in range(n)]
+    for _ in range(refine):
+        res = np.array([[math.fsum([b2[i, c], *(-rows[i] * x[:, c]).tolist()]) for c in range(b2.shape[1])]
+                        for i in range(n)])
+        x = x + solve(res)
+    return x.reshape(np.shape(b))
+
+
+class ChebLpvProblem:
+    """Training data prepared once for the Chebyshev polynomial kernel; :meth:`fit` for any (γ, degree).
+
+    Features ``b(ps) ⊗ z`` (basis functions of total degree ≤ ``max_degree`` in the scaled schedule,
+    :mod:`.chebyshev`, times the regressor z = [xs, us, w0]); the LS-SVM with the kernel b(p)ᵀb(q) is the
+    ridge regression ``(FᵀF + γ_i⁻¹ I) w_i = Fᵀ Y_i`` per state (paper eq. 16 in the primal, the feature
+    space being finite). FᵀF and FᵀY are formed once, exactly rounded, for the largest degree; the basis
+    of a lower degree is their leading block (the basis is ordered by total degree). Every fit is
+    deterministic to the bit on every machine (:func:`det_cholesky_solve`).
+    """
+
+    basis = "chebyshev"
+
+    def __init__(self, x: np.ndarray, u: np.ndarray, x_next: np.ndarray, *,
+                 p_index: tuple[int, ...] = (0, 1), max_degree: int = 4, w0: float = 1.0,
+                 meta: dict[str, Any] | None = None, exogenous: tuple[str, ...] = ()):
+        x = np.asarray(x, float)
+        u = np.asarray(u, float)
+        y = np.asarray(x_next, float)
+        n_u = N_U + len(exogenous)
+        if not (x.shape[0] == u.shape[0] == y.shape[0]) or x.shape[1] != N_X or y.shape[1] != N_X or u.shape[1] != n_u:
+            raise ValueError(f"bad shapes x{x.shape} u{u.shape} x_next{y.shape} (u: 3 inputs + exogenous {exogenous})")
+        if not all(0 <= int(i) < n_u for i in p_index):
+            raise ValueError(f"p_index {p_index} outside u_ext of width {n_u}")
+        if int(max_degree) < 1:
+            raise ValueError("max_degree must be at least 1")
+        self.max_degree = int(max_degree)
+        self.sc = LpvScaling.from_data(np.vstack([x, y]), u, p_index, w0)
+        self.Z = self.sc.regressor(x, u)
+        self.P = (u[:, list(self.sc.p_index)] - self.sc.p_offset) / self.sc.p_scale
+        self.Y = y / self.sc.x_scale
+        self.n = x.shape[0]
+        self.degrees = total_degree_indices(len(self.sc.p_index), self.max_degree)
+        self.meta_base = {
+            "n_samples": int(self.n), "p_index": list(self.sc.p_index),
+            "x_min": x.min(0), "x_max": x.max(0), "u_min": u.min(0), "u_max": u.max(0),
+            "scaling": self.sc.to_dict(), "exogenous": list(exogenous), **(meta or {}),
+        }
+        B = basis_values(self.P, self.degrees)  # (N, M)
+        nz = self.Z.shape[1]
+        F = (B[:, :, None] * self.Z[:, None, :]).reshape(self.n, -1)  # column j * nz + l
+        self.nz = nz
+        self.H, self.b = _fsum_gram(F, self.Y)
+
+    def n_basis(self, degree: int) -> int:
+        """Basis functions of total degree ≤ ``degree``."""
+        return int((self.degrees.sum(1) <= degree).sum())
+
+    def fit(self, gamma: float | np.ndarray, degree: int, meta: dict[str, Any] | None = None) -> SvmLpvModel:
+        """Solve the ridge LS-SVM for (γ per state, degree) and return the model in the Chebyshev form."""
+        g = _gammas(gamma)
+        degree = int(degree)
+        if not 0 <= degree <= self.max_degree:
+            raise ValueError(f"degree must be in [0, {self.max_degree}], got {degree}")
+        M = self.n_basis(degree)
+        k = M * self.nz
+        H = self.H[:k, :k]
+        w = np.empty((k, N_X))
+        for gi in np.unique(g):
+            rows = np.flatnonzero(g == gi)
+            Hg = H.copy()
+            Hg[np.arange(k), np.arange(k)] += 1.0 / gi
+            w[:, rows] = det_cholesky_solve(Hg, self.b[:k, rows])
+        G = w.reshape(M, self.nz, N_X).transpose(0, 2, 1)  # (M, n_x, nz)
+        WA, WB, Wc = _physical(np.ascontiguousarray(G), self.sc)
+        info = {**self.meta_base, "gamma": g.tolist(), "degree": degree, "sigma": None,
+                "form": f"Chebyshev polynomial kernel, total degree {degree} ({M} basis functions)",
+                **(meta or {})}
+        return SvmLpvModel(self.degrees[:M].astype(float), 0.0, self.sc.p_offset, self.sc.p_scale,
+                           self.sc.p_index, WA, WB, Wc, info, basis="chebyshev")
+
+
+def cancellation_factor(model: SvmLpvModel, X: np.ndarray, U: np.ndarray) -> float:
+    """max over the rows and states of Σ_j |t_j| / |Σ_j t_j|, t_j = k_j(p) (W_j · [x; u; 1]) the terms of
+    the kernel expansion of the one-step prediction x(k+1) at (X[k], U[k]) (X (T+1, 3) or (T, 3)): how
+    many times larger the terms are than the output they sum to (1 = no cancellation; 1e9 = 9 digits lost)."""
+    U = np.atleast_2d(np.asarray(U, float))
+    X = np.atleast_2d(np.asarray(X, float))[: U.shape[0]]
+    K = model.kernel_batch(model.scheduling_batch(U))  # (T, M)
+    WA = model.WA.reshape(-1, N_X, N_X)
+    WB = model.WB.reshape(-1, N_X, N_U)
+    t = K[:, :, None] * (matvec(WA[None], X[:, None, :]) + matvec(WB[None], U[:, None, :N_U]) + model.Wc[None])
+    return float(np.max(np.abs(t).sum(1) / np.abs(t.sum(1))))

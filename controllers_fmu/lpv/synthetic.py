@@ -12,6 +12,8 @@ import numpy as np
 
 from fmu_common.signals import CONSTRAINTS, CONTROLLER_OUTPUTS
 
+from .metrics import matvec
+
 #: Input box used by the synthetic experiments (the paper's constraint table).
 U_LO = np.array([CONSTRAINTS[k][0] for k in CONTROLLER_OUTPUTS])
 U_HI = np.array([CONSTRAINTS[k][1] for k in CONTROLLER_OUTPUTS])
@@ -68,7 +70,7 @@ def simulate_true(U: np.ndarray, x0: np.ndarray | None = None, noise_std: float 
     X = np.empty((U.shape[0] + 1, 3))
     X[0] = np.array([150.0, 150.0, 300.0]) if x0 is None else x0
     for k in range(U.shape[0]):
-        X[k + 1] = A[k] @ X[k] + B[k] @ U[k]
+        X[k + 1] = matvec(A[k], X[k]) + matvec(B[k], U[k])  # fixed-order sums: the same data on every CPU
     if noise_std > 0:
         X = X + noise_std * np.random.default_rng(seed).standard_normal(X.shape) * np.std(X, 0)
     return X

@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 
 from ..base import Command, Measurement
-from ..lpv.kernel import RbfKernel, kernel_values, scaled_schedule
+from ..lpv.chebyshev import cheb_tables
+from ..lpv.kernel import kernel_from_form, kernel_values, scaled_schedule
 from .config import STATUS_HOLD, STATUS_OK, MpcConfig
 from .controller import LpvMpc
 
@@ -34,6 +35,13 @@ class IpoptSettings:
     tol: float = 1e-8
     max_iter: int = 1000  #: IPOPT iteration cap [-]
     acceptable_tol: float = 1e-6  #: IPOPT ``acceptable_tol`` [-]
+
+
+def _prod(terms: list[Any]) -> Any:
+    out = terms[0]
+    for t in terms[1:]:
+        out = out * t
+    return out
 
 
 class ExactLpvMpc(LpvMpc):
@@ -55,7 +63,7 @@ class ExactLpvMpc(LpvMpc):
         import casadi as ca
 
         cfg = self.cfg
-        kern = RbfKernel.from_form(kf)
+        kern = kernel_from_form(kf)
         z = ca.MX.sym("z", 4)  # [fuel_mg, soi_deg_atdc, vgt_pct_open, slack_ppm]
         par = ca.MX.sym("par", 10)  # [x0 (3), torque_ref, u_prev (3), d (3)]
         u = z[:3]
@@ -66,7 +74,11 @@ class ExactLpvMpc(LpvMpc):
         d = par[7:10]
         # the kernel model of lpv/kernel.py, written in CasADi symbols (same definition as the fast path)
         ps = scaled_schedule(u, kern.p_index, kern.p_offset, kern.p_scale)
-        k = kernel_values(ps, [ca.DM(c) for c in kern.centers.T], kern.sigma, ca.exp)
+        if getattr(kern, "basis", "rbf") == "chebyshev":  # lpv/chebyshev.py: products of T_n(ps_a)
+            tabs = [cheb_tables(p_a, kern.dmax)[0] for p_a in ps]
+            k = ca.vertcat(*[_prod([tabs[a][int(d[a])] for a in range(kern.n_p)]) for d in kern.degrees])
+        else:
+            k = kernel_values(ps, [ca.DM(c) for c in kern.centers.T], kern.sigma, ca.exp)
         v = ca.mtimes(ca.DM(kern.w.T), k)
         a_m = ca.reshape(v[:9], 3, 3).T  # row-major vec -> matrix
         b_m = ca.reshape(v[9:18], 3, 3).T

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from ..lpv.kernel import RbfKernel
+from ..lpv.kernel import RbfKernel, kernel_from_form
 from .config import MpcConfig
 
 #: daqp's infinity.
@@ -41,7 +41,7 @@ class ModelEvaluator:
         self.kernel: RbfKernel | None = None
         kf_fn = getattr(model, "kernel_form", None)
         if callable(kf_fn):
-            kern = RbfKernel.from_form(kf_fn())
+            kern = kernel_from_form(kf_fn())
             if not check_kernel or self._kernel_matches(kern):
                 self.kernel = kern
         self.linear = self._is_linear()

@@ -36,6 +36,7 @@ typedef struct {
     int valid, kern_index, slice_scaled;
     double speed;
     double wj[MPC_MAX_CENTERS][63], wq[21][MPC_MAX_CENTERS];
+    double wq_j[MPC_MAX_CENTERS][21]; /* W f, j-major (the Chebyshev basis) */
 } Weights;
 static MPC_TLS Weights weights_cache;
 
@@ -56,8 +57,80 @@ static const Weights *weights(const Mpc *m) {
 typedef struct {
     double v[21], g[63]; /* v and dv/du (g[3 q + k] = dv_q/du_k) */
     double k[MPC_MAX_CENTERS], ps[2];
+    double T[2][MPC_MAX_DEGREE + 1], D[2][MPC_MAX_DEGREE + 1], D2[2][MPC_MAX_DEGREE + 1]; /* Chebyshev tables */
     int has_g;
 } Eval;
+
+/* chebyshev.cheb_tables: T_n, T'_n, T''_n (n = 0..dmax) at x by the three-term recurrences, in the
+ * Python's order of operations */
+static void cheb_tables(double x, int dmax, double *T, double *D, double *D2) {
+    const double x2 = 2.0 * x;
+    T[0] = 1.0, D[0] = 0.0, D2[0] = 0.0;
+    if (dmax >= 1) T[1] = x, D[1] = 1.0, D2[1] = 0.0;
+    for (int n = 1; n < dmax; n++) {
+        T[n + 1] = x2 * T[n] - T[n - 1];
+        D[n + 1] = 2.0 * T[n] + x2 * D[n] - D[n - 1];
+        D2[n + 1] = 4.0 * D[n] + x2 * D2[n] - D2[n - 1];
+    }
+}
+
+/* ChebKernel.eval_lists: b_j and db_j/dps_a, then every output summed over j = 0..M-1 in order */
+static void cheb_eval(const Mpc *m, const double u[3], int grad, Eval *ev) {
+    const MpcKernel *K = KERN(m);
+    const int M = K->m;
+    for (int a = 0; a < 2; a++) {
+        ev->ps[a] = (u[K->p_index[a]] - K->p_offset[a]) / K->p_scale[a];
+        cheb_tables(ev->ps[a], K->dmax, ev->T[a], ev->D[a], ev->D2[a]);
+    }
+    const Weights *Wt = weights(m);
+    double acc[63];
+    for (int q = 0; q < 63; q++) acc[q] = 0.0;
+    for (int j = 0; j < M; j++) {
+        const int d0 = K->deg[2 * j], d1 = K->deg[2 * j + 1];
+        const double b = ev->T[0][d0] * ev->T[1][d1];
+        const double *w = Wt->wq_j[j];
+        for (int q = 0; q < 21; q++) acc[q] += b * w[q];
+        if (grad) {
+            const double g0 = ev->D[0][d0] * ev->T[1][d1], g1 = ev->T[0][d0] * ev->D[1][d1];
+            for (int q = 0; q < 21; q++) acc[21 + q] += g0 * w[q];
+            for (int q = 0; q < 21; q++) acc[42 + q] += g1 * w[q];
+        }
+    }
+    for (int q = 0; q < 21; q++) ev->v[q] = acc[q];
+    ev->has_g = grad;
+    if (!grad) return;
+    memset(ev->g, 0, sizeof ev->g);
+    for (int a = 0; a < 2; a++) {
+        const int i = K->p_index[a];
+        for (int q = 0; q < 21; q++) ev->g[3 * q + i] = acc[21 * (1 + a) + q] * K->inv_scale[a];
+    }
+}
+
+/* ChebKernel.hess_contract_lists */
+static void cheb_hess_contract(const Mpc *m, const Eval *ev, const double om[21], double h[9]) {
+    const MpcKernel *K = KERN(m);
+    const int M = K->m;
+    const Weights *Wt = weights(m);
+    double wk[MPC_MAX_CENTERS];
+    for (int j = 0; j < M; j++) {
+        double s = 0.0;
+        for (int q = 0; q < 21; q++) s += om[q] * Wt->wq[q][j];
+        wk[j] = s;
+    }
+    for (int i = 0; i < 9; i++) h[i] = 0.0;
+    for (int a = 0; a < 2; a++)
+        for (int b = a; b < 2; b++) {
+            double s = 0.0;
+            for (int j = 0; j < M; j++) {
+                const int d0 = K->deg[2 * j], d1 = K->deg[2 * j + 1];
+                const double t0 = a == 0 && b == 0 ? ev->D2[0][d0] : (a == 0 ? ev->D[0][d0] : ev->T[0][d0]);
+                const double t1 = a == 1 && b == 1 ? ev->D2[1][d1] : (b == 1 ? ev->D[1][d1] : ev->T[1][d1]);
+                s += wk[j] * (t0 * t1);
+            }
+            const double val = s * (K->inv_scale[a] * K->inv_scale[b]);
+            h[3 * K->p_index[a] + K->p_index[b]] = h[3 * K->p_index[b] + K->p_index[a]] = val;
+        }
+}
 
 /* RbfKernel.eval_lists (the slice's weights W_j f_j, RbfKernel.scaled / SvmLpvModel.at_exogenous) */
 static void kernel_eval(const Mpc *m, const double u[3], int grad, Eval *ev) {
@@ -116,6 +189,8 @@ static void form_weights(const Mpc *m, Weights *W) {
             const double wf = w[j] * m->f[j];
             W->wq[q][j] = wf;
             W->wj[j][q] = wf;
+            W->wq_j[j][q] = wf;
+            if (K->basis == 1) continue; /* no centre rows in the Chebyshev basis */
             for (int a = 0; a < 2; a++)
                 W->wj[j][21 * (1 + a) + q] = m->slice_scaled ? (w[j] * K->c[2 * j + a]) * m->f[j] : wf * K->c[2 * j + a];
         }
@@ -125,6 +200,10 @@ static void form_weights(const Mpc *m, Weights *W) {
 /* RbfKernel.hess_contract_lists: sum_q omega_q d2v_q/du2 (9, row-major) */
 static void hess_contract(const Mpc *m, const Eval *ev, const double om[21], double h[9]) {
     const MpcKernel *K = KERN(m);
+    if (K->basis == 1) {
+        cheb_hess_contract(m, ev, om, h);
+        return;
+    }
     const int M = K->m;
     double ml[6] = {0, 0, 0, 0, 0, 0};
     double wk[MPC_MAX_CENTERS];
@@ -171,6 +250,12 @@ static void hess_contract(const Mpc *m, const Eval *ev, const double om[21], dou
 static void speed_factors(Mpc *m, double n) {
     const MpcKernel *K = KERN(m);
     const double ps = (n - K->exo_offset) / K->exo_scale;
+    if (K->basis == 1) { /* f_j = T_deg_exo[j](ps): chebyshev.cheb_vander's recurrence */
+        double T[MPC_MAX_DEGREE + 1], D[MPC_MAX_DEGREE + 1], D2[MPC_MAX_DEGREE + 1];
+        cheb_tables(ps, K->dmax, T, D, D2);
+        for (int j = 0; j < K->m; j++) m->f[j] = T[K->deg_exo[j]];
+        return;
+    }
     for (int j = 0; j < K->m; j++) {
         const double d = K->c_exo[j] - ps;
         m->f[j] = exp(-(d * d) / (2.0 * K->sigma));
@@ -182,6 +267,8 @@ static int evaluate(const Mpc *m, const double u[3], int grad, Eval *ev) {
     if (KERN(m) == NULL) {
         memcpy(ev->v, m->v_lin, sizeof ev->v);
         ev->has_g = 0;
+    } else if (KERN(m)->basis == 1) {
+        cheb_eval(m, u, grad, ev);
     } else {
         kernel_eval(m, u, grad, ev);
     }
@@ -778,6 +865,8 @@ int mpc_configure(Mpc *m, const MpcSettings *s, int kern_index, const double *v_
         if (!(s->u_min[k] < s->u_max[k])) REFUSE("u_min < u_max required for every input");
     if (!(s->nox_min_ppm < s->nox_max_ppm)) REFUSE("nox_min_ppm < nox_max_ppm required");
     if (s->max_iterations < 1) REFUSE("max_iterations >= 1");
+    if (kern && kern->basis == 1 && (kern->dmax < 0 || kern->dmax > MPC_MAX_DEGREE))
+        REFUSE("Chebyshev model of degree %d (at most %d)", kern->dmax, MPC_MAX_DEGREE);
     if (kern && (kern->m > MPC_MAX_CENTERS || kern->m < 1)) REFUSE("model with %d centres (at most %d)", kern->m, MPC_MAX_CENTERS);
 #undef REFUSE
     const int n = s->horizon;

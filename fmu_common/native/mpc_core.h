@@ -39,7 +39,16 @@ typedef struct {
     int exo;             /* 1: speed-scheduled */
     const double *c_exo; /* (m): the centres' speed coordinate */
     double exo_offset, exo_scale, exo_lo, exo_hi;
+    /* the Chebyshev basis (controllers_fmu/lpv/chebyshev.py): basis 1, b_j = T_deg[2j](ps0) T_deg[2j+1](ps1),
+     * times T_deg_exo[j](ps_speed) for a speed-scheduled model; basis 0: the RBF form above */
+    int basis;
+    const int *deg;      /* (m, 2) */
+    int dmax;            /* largest degree (at most MPC_MAX_DEGREE) */
+    const int *deg_exo;  /* (m): the speed degree of each basis function */
+    double inv_scale[2]; /* 1 / p_scale */
 } MpcKernel;
+
+#define MPC_MAX_DEGREE 15
 
 typedef struct {
     int horizon;

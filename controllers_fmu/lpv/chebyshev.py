@@ -1,0 +1,289 @@
+"""The Chebyshev basis of the SVM-LPV form: a polynomial kernel that does not cancel (docs/identification.md).
+
+The form (the project contract, beside the RBF form of :mod:`.kernel`)::
+
+    ps     = (p - p_offset) / p_scale                   scaled scheduling vector, (n_p,), in [-1, 1] on the data
+    b_j    = T_{d_j1}(ps_1) · T_{d_j2}(ps_2) ···        basis function j (T_n: Chebyshev polynomial of the first kind)
+    v(p)   = Σ_j b_j W_j = Wᵀ b                         [vec_rowmajor(A), vec_rowmajor(B), c]
+
+with the degrees ``d_j`` (M, n_p) of every basis function (all multi-indices of total degree ≤ D, in
+order of total degree: the basis of degree D - 1 is the first rows of that of D) and W = [WA WB Wc]
+(M, 21) in physical units. The LS-SVM with the kernel K(p, q) = b(p)ᵀ b(q) is a ridge regression on
+the explicit features b(p) ⊗ z (:mod:`.svm`).
+
+Why this basis (measured, docs/identification.md): at the Bayesian search's optimum the RBF kernel of
+the paper is so wide (σ = 36 on a [-1, 1]² schedule: every kernel value between 0.89 and 1) that its
+200-centre expansion is a low-degree polynomial carried by coefficients of 1e5-6e7 that cancel to
+outputs of 1e2: 9 digits lost in every evaluation and weights undetermined in their 7th digit by the
+identification's solve. |T_n| ≤ 1 on [-1, 1] and the degree-2 basis has 6 functions, so the same fit
+needs weights of the outputs' size (cancellation factor about 1e2).
+
+Evaluation order (machine independence): everything is ``+ - * /`` on doubles in a fixed order, no
+``exp``, no BLAS: the tables T_n, T'_n, T''_n by their three-term recurrences (below), each product
+of tables left to right, every sum over j (and over q in the Hessian contraction) sequential from the
+first term, as numpy's reduction along a non-contiguous axis runs it (:func:`seq_sum0`). The C MPC
+(``fmu_common/native/mpc_core.c``) does the same operations in the same order, so both give the same
+bits on every machine. Derivatives, with ∂ps_a/∂u_{p_index[a]} = 1/p_scale_a::
+
+    T_{n+1} = (2x) T_n - T_{n-1},  T'_{n+1} = 2 T_n + (2x) T'_n - T'_{n-1},  T''_{n+1} = 4 T'_n + (2x) T''_n - T''_{n-1}
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+N_V = 21
+N_U = 3
+
+
+def total_degree_indices(n_p: int, degree: int) -> np.ndarray:
+    """All multi-indices (M, n_p) of total degree ≤ ``degree``, ordered by total degree, then
+    lexicographically from the first component down (so the basis of degree D-1 is a prefix)."""
+    if n_p < 1 or degree < 0:
+        raise ValueError(f"need n_p >= 1 and degree >= 0, got {n_p}, {degree}")
+
+    def parts(total: int, k: int) -> list[tuple[int, ...]]:
+        if k == 1:
+            return [(total,)]
+        return [(i, *rest) for i in range(total, -1, -1) for rest in parts(total - i, k - 1)]
+
+    rows = [r for t in range(degree + 1) for r in parts(t, n_p)]
+    return np.array(rows, dtype=int).reshape(-1, n_p)
+
+
+def cheb_tables(x: float, dmax: int, order: int = 0) -> tuple[list[float], ...]:
+    """(T_0..T_dmax)(x) and, for ``order`` 1 or 2, T' and T'' (module doc's recurrences, plain floats)."""
+    T = [1.0, x]
+    D = [0.0, 1.0]
+    D2 = [0.0, 0.0]
+    x2 = 2.0 * x
+    for n in range(1, dmax):
+        T.append(x2 * T[n] - T[n - 1])
+        if order >= 1:
+            D.append(2.0 * T[n] + x2 * D[n] - D[n - 1])
+        if order >= 2:
+            D2.append(4.0 * D[n] + x2 * D2[n] - D2[n - 1])
+    n = dmax + 1
+    if order == 0:
+        return (T[:n],)
+    if order == 1:
+        return T[:n], D[:n]
+    return T[:n], D[:n], D2[:n]
+
+
+def cheb_vander(x: np.ndarray, dmax: int) -> np.ndarray:
+    """T_0..T_dmax at every element of x, shape (len(x), dmax + 1), by the same recurrence as
+    :func:`cheb_tables` (the same bits, elementwise)."""
+    x = np.asarray(x, dtype=float).reshape(-1)
+    out = np.empty((x.size, dmax + 1))
+    out[:, 0] = 1.0
+    if dmax >= 1:
+        out[:, 1] = x
+    x2 = 2.0 * x
+    for n in range(1, dmax):
+        out[:, n + 1] = x2 * out[:, n] - out[:, n - 1]
+    return out
+
+
+def seq_sum0(a: np.ndarray) -> np.ndarray:
+    """Σ over axis 0, term after term from the first (numpy's reduction along a non-contiguous axis
+    adds whole rows in order: no pairwise blocking, no BLAS, the same bits on every CPU)."""
+    a = np.asarray(a)
+    if a.shape[0] == 0:
+        return np.zeros(a.shape[1:])
+    return np.add.reduce(a, axis=0) if a.ndim > 1 else _seq_sum_1d(a)
+
+
+def _seq_sum_1d(a: np.ndarray) -> float:
+    s = 0.0
+    for t in a.tolist():
+        s += t
+    return s
+
+
+def basis_values(ps: np.ndarray, degrees: np.ndarray) -> np.ndarray:
+    """b_j(ps) for each row of ps (T, n_p): shape (T, M); products of tables left to right."""
+    ps = np.atleast_2d(np.asarray(ps, dtype=float))
+    dmax = int(degrees.max()) if degrees.size else 0
+    out = None
+    for a in range(degrees.shape[1]):
+        t = cheb_vander(ps[:, a], dmax)[:, degrees[:, a]]
+        out = t if out is None else out * t
+    return out if out is not None else np.ones((ps.shape[0], degrees.shape[0]))
+
+
+class ChebKernel:
+    """Evaluation of a Chebyshev form and its derivatives with respect to u: the interface of
+    :class:`.kernel.RbfKernel` (the MPC uses either)."""
+
+    basis = "chebyshev"
+
+    def __init__(self, degrees: np.ndarray, p_offset: np.ndarray, p_scale: np.ndarray,
+                 p_index: Sequence[int] | np.ndarray, w: np.ndarray) -> None:
+        d = np.asarray(degrees)
+        if d.ndim == 1:
+            d = d[:, None]
+        if not np.array_equal(d, np.round(d)) or (d.size and d.min() < 0):
+            raise ValueError("Chebyshev degrees must be non-negative integers")
+        self.degrees = d.astype(int)
+        self.centers = self.degrees.astype(float)  #: the rows of the form (here: degrees), as RbfKernel names them
+        self.sigma = 0.0
+        self.p_offset = np.asarray(p_offset, dtype=float).reshape(-1)
+        self.p_scale = np.asarray(p_scale, dtype=float).reshape(-1)
+        self.p_index = np.asarray(p_index, dtype=int).reshape(-1)
+        w = np.asarray(w, dtype=float)
+        n_p = self.p_index.size
+        if w.shape != (d.shape[0], N_V) or d.shape[1] != n_p:
+            raise ValueError("Chebyshev form has inconsistent shapes")
+        self.n_p = n_p
+        self.dmax = int(self.degrees.max()) if self.degrees.size else 0
+        self.w = np.ascontiguousarray(w)  #: W (M, 21)
+        self._wt = np.ascontiguousarray(w.T)  # (21, M)
+        self._pidx_l = [(int(i), float(o), float(sc))
+                        for i, o, sc in zip(self.p_index, self.p_offset, self.p_scale, strict=True)]
+        self._sidx_l = [(a, o, sc) for a, (_i, o, sc) in enumerate(self._pidx_l)]
+        self._inv_scale_l = [1.0 / sc for _i, _o, sc in self._pidx_l]
+        self._hscale_l = [[ia * ib for ib in self._inv_scale_l] for ia in self._inv_scale_l]
+        self._cols = [self.degrees[:, a] for a in range(n_p)]
+
+    @classmethod
+    def from_form(cls, kf: dict[str, Any]) -> ChebKernel:
+        w = np.hstack([np.asarray(kf["WA"], float), np.asarray(kf["WB"], float), np.asarray(kf["Wc"], float)])
+        return cls(kf["centers"], kf["p_offset"], kf["p_scale"], kf["p_index"], w)
+
+    @property
+    def n_centers(self) -> int:
+        return self.degrees.shape[0]
+
+    def scaled(self, f: np.ndarray) -> ChebKernel:
+        """The form with W_j replaced by f_j W_j (the speed slice, :meth:`..svm.SvmLpvModel.at_exogenous`)."""
+        f = np.asarray(f, dtype=float).reshape(-1)
+        if f.shape != (self.n_centers,):
+            raise ValueError(f"need one factor per basis function ({self.n_centers}), got {f.shape}")
+        new = object.__new__(ChebKernel)
+        new.__dict__.update(self.__dict__)
+        new.w = self.w * f[:, None]
+        new._wt = np.ascontiguousarray(new.w.T)
+        return new
+
+    # ------------------------------------------------------------------ one point
+    def _ps(self, vals: Sequence[float], idx: list[tuple[int, float, float]]) -> list[float]:
+        return [(vals[i] - o) / sc for i, o, sc in idx]
+
+    def _feats(self, ps: list[float], order: int) -> tuple[np.ndarray, list[tuple[np.ndarray, ...]]]:
+        """(F, tables): F rows b, then ∂b/∂ps_a (order ≥ 1); tables per component."""
+        tabs = [tuple(np.array(t) for t in cheb_tables(x, self.dmax, order)) for x in ps]
+        cols = self._cols
+        vals = [tabs[a][0][cols[a]] for a in range(self.n_p)]
+        b = vals[0]
+        for a in range(1, self.n_p):
+            b = b * vals[a]
+        rows = [b]
+        if order >= 1:
+            for a in range(self.n_p):
+                g = None
+                for c in range(self.n_p):
+                    t = tabs[c][1][cols[c]] if c == a else vals[c]
+                    g = t if g is None else g * t
+                rows.append(g)
+        return np.array(rows), tabs
+
+    def _contract(self, F: np.ndarray) -> np.ndarray:
+        """Σ_j F[r, j] W_j for each row r of F: (R, 21), each sum sequential over j (module doc)."""
+        return seq_sum0(F.T[:, :, None] * self.w[:, None, :])
+
+    def vec_sched(self, p: Sequence[float] | np.ndarray) -> np.ndarray:
+        pl = p.tolist() if isinstance(p, np.ndarray) else list(p)
+        F, _ = self._feats(self._ps(pl, self._sidx_l), 0)
+        return self._contract(F)[0]
+
+    def vec(self, u: Sequence[float] | np.ndarray) -> np.ndarray:
+        ul = u.tolist() if isinstance(u, np.ndarray) else list(u)
+        F, _ = self._feats(self._ps(ul, self._pidx_l), 0)
+        return self._contract(F)[0]
+
+    def eval_lists(self, ul: list[float], grad: bool) -> tuple[list[float], list[float] | None, tuple[Any, ...]]:
+        """(v as 21 floats, dv/du row-major (63) or None, cache for :meth:`hess_contract_lists`)."""
+        ps = self._ps(ul, self._pidx_l)
+        F, tabs = self._feats(ps, 2 if grad else 0)
+        r = self._contract(F)
+        v = r[0].tolist()
+        if not grad:
+            return v, None, (ps, tabs)
+        gl = [0.0] * 63
+        for a, (i, _o, _sc) in enumerate(self._pidx_l):
+            ra = r[1 + a].tolist()
+            s = self._inv_scale_l[a]
+            for q in range(21):
+                gl[3 * q + i] = ra[q] * s
+        return v, gl, (ps, tabs)
+
+    def hess_contract_lists(self, cache: tuple[Any, ...], omega: list[float]) -> list[float]:
+        """Σ_q ω_q ∂²v_q/∂u² (9 floats): wk_j = Σ_q ω_q W_jq (sequential over q), then
+        Σ_j wk_j ∂²b_j/∂ps_a∂ps_b (sequential over j), times 1/(p_scale_a p_scale_b)."""
+        _ps, tabs = cache
+        if len(tabs[0]) < 3:
+            raise ValueError("hess_contract needs the cache of eval_lists(..., grad=True)")
+        wk = seq_sum0(np.array(omega)[:, None] * self._wt)  # (M,)
+        cols = self._cols
+        h = [0.0] * 9
+        for a in range(self.n_p):
+            for b in range(a, self.n_p):
+                d = None
+                for c in range(self.n_p):
+                    k = (2 if a == b == c else 1 if c in (a, b) else 0)
+                    t = tabs[c][k][cols[c]]
+                    d = t if d is None else d * t
+                m = _seq_sum_1d(wk * d)
+                ia, ib = self._pidx_l[a][0], self._pidx_l[b][0]
+                h[3 * ia + ib] = h[3 * ib + ia] = m * self._hscale_l[a][b]
+        return h
+
+    # ------------------------------------------------------------------ numpy views
+    def vec_and_grad(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        v, g, _ = self.eval_lists(np.asarray(u, dtype=float).tolist(), True)
+        return np.array(v), np.array(g).reshape(N_V, N_U)
+
+    def vec_grad_cache(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple[Any, ...]]:
+        v, g, cache = self.eval_lists(np.asarray(u, dtype=float).tolist(), True)
+        return np.array(v), np.array(g).reshape(N_V, N_U), cache
+
+    def hess_contract(self, cache: tuple[Any, ...], omega: np.ndarray) -> np.ndarray:
+        return np.array(self.hess_contract_lists(cache, np.asarray(omega, dtype=float).tolist())).reshape(N_U, N_U)
+
+    def vec_grad_hess(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(v, dv/du (21, 3), ∂²v/∂u² (21, 3, 3)) explicitly (the reference the contraction is tested against)."""
+        ul = np.asarray(u, dtype=float).tolist()
+        ps = self._ps(ul, self._pidx_l)
+        tabs = [tuple(np.array(t) for t in cheb_tables(x, self.dmax, 2)) for x in ps]
+        cols = self._cols
+        v = self._contract(self._feats(ps, 0)[0])[0]
+        g = np.zeros((N_V, N_U))
+        h = np.zeros((N_V, N_U, N_U))
+        for a in range(self.n_p):
+            for b in range(self.n_p):
+                d = np.ones(self.n_centers)
+                for c in range(self.n_p):
+                    k = (2 if a == b == c else 1 if c in (a, b) else 0)
+                    d = d * tabs[c][k][cols[c]]
+                ia, ib = self.p_index[a], self.p_index[b]
+                h[:, ia, ib] = self._contract(d[None])[0] * self._hscale_l[a][b]
+            d = np.ones(self.n_centers)
+            for c in range(self.n_p):
+                d = d * tabs[c][1 if c == a else 0][cols[c]]
+            g[:, self.p_index[a]] = self._contract(d[None])[0] * self._inv_scale_l[a]
+        return v, g, h
+
+    # ------------------------------------------------------------------ many points
+    def values_batch(self, P: np.ndarray) -> np.ndarray:
+        """b(p) for each row of P (physical scheduling values), shape (T, M)."""
+        ps = (np.atleast_2d(np.asarray(P, dtype=float)) - self.p_offset) / self.p_scale
+        return basis_values(ps, self.degrees)
+
+    def vec_batch(self, P: np.ndarray) -> np.ndarray:
+        """v for each row of P, shape (T, 21): each sum sequential over j (no BLAS)."""
+        B = self.values_batch(P)
+        return seq_sum0(B.T[:, :, None] * self.w[:, None, :])

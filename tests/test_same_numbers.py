@@ -1,0 +1,117 @@
+"""The same numbers on every machine: each OpenBLAS kernel this CPU can run and two numpy dispatch
+settings, each in its own process (tests/fixtures/same_numbers_probe.py), against this process's default.
+
+What is held, and why (docs/numerics.md):
+
+* the identification (Chebyshev basis, exactly rounded Gram, deterministic Cholesky, a Bayesian search)
+  gives **bit-identical** models;
+* the imitation network's numpy step gives **bit-identical** commands under every OpenBLAS kernel (its
+  mat-vecs are sequential numpy reductions, not BLAS) and within ``IMI_REL`` under another numpy
+  dispatch (numpy's SIMD ``tanh``/``exp`` differ in the last bit: 1.5e-15 measured);
+* the LPV-MPC (the Python core, LpvMPC.fmu and LpvMPCNative.fmu on the same measurements): the **same
+  solver_status on every cycle** and commands and costs within ``MPC_REL`` relative. Measured on this
+  machine, 60 cycles at 1500 rpm, Haswell against SkylakeX: at most 4.8e-13 N·m-scale absolute (a few
+  ulp; the MPC's condensing still calls BLAS for its small products). With the old RBF model the same
+  comparison differed by 2e-5 (issue 27): its kernel sums cancelled 9 digits.
+
+A kernel the CPU cannot run is not skipped silently: the test names what it ran, and fails if
+OPENBLAS_CORETYPE had no effect on any setting (no second kernel compared).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim.build import build_any
+
+PROBE = Path(__file__).resolve().parent / "fixtures" / "same_numbers_probe.py"
+REPO = Path(__file__).resolve().parents[1]
+#: the LPV-MPC's commands and costs across settings, relative (measured 4.8e-13 absolute on ~70 mg: 7e-15)
+MPC_REL = 1e-10
+#: the imitation step under another numpy dispatch (np.tanh / np.exp of another instruction set), relative
+#: (measured 1.5e-15 with X86_V3 and X86_V4 off; bit-identical under every OpenBLAS kernel)
+IMI_REL = 1e-13
+
+
+def _cpu_flags() -> set[str]:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                return set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return set()
+
+
+def settings() -> list[tuple[str, dict[str, str]]]:
+    flags = _cpu_flags()
+    out = [("Prescott", {"OPENBLAS_CORETYPE": "Prescott"})]
+    if "avx" in flags:
+        out.append(("Sandybridge", {"OPENBLAS_CORETYPE": "Sandybridge"}))
+    if {"avx2", "fma"} <= flags:
+        out.append(("Haswell", {"OPENBLAS_CORETYPE": "Haswell"}))
+    if "avx512f" in flags:
+        out.append(("SkylakeX", {"OPENBLAS_CORETYPE": "SkylakeX"}))
+    out += [("numpy without X86_V4", {"NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR"}),
+            ("numpy without X86_V3/V4", {"NPY_DISABLE_CPU_FEATURES": "X86_V3 X86_V4 AVX512_ICL AVX512_SPR"})]
+    return out
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory):
+    d = tmp_path_factory.mktemp("same_numbers")
+    out = {n: build_any(n, d) for n in ("LpvMPCNative", "LpvMPC")}
+    assert all(out.values()), "a C compiler is needed to build LpvMPCNative.fmu"
+    return out
+
+
+def _probe(env_extra: dict[str, str], fmus: dict[str, Path]) -> dict:
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_CORETYPE", "NPY_DISABLE_CPU_FEATURES")}
+    env.update(env_extra)
+    r = subprocess.run([sys.executable, str(PROBE), str(fmus["LpvMPCNative"]), str(fmus["LpvMPC"])], env=env,
+                       cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _rows(hexrows: list[list[str]]) -> np.ndarray:
+    return np.array([[float.fromhex(v) for v in r] for r in hexrows])
+
+
+def test_every_kernel_and_dispatch_gives_the_same_numbers(fmus):
+    ref = _probe({}, fmus)
+    base = {k: _rows(ref[k]) for k in ("lpv_core", "lpv_native", "lpv_fmu")}
+    # within one process the Python FMU is the core, and the C MPC is the Python's to a few ulp
+    assert np.array_equal(base["lpv_core"], base["lpv_fmu"])
+    np.testing.assert_allclose(base["lpv_native"], base["lpv_core"], rtol=MPC_REL, atol=0)
+    assert np.ptp(base["lpv_core"][:, 0]) > 5.0, "a loop that moves"
+    kernels_seen = set(ref["blas"])
+    ran = []
+    for name, env in settings():
+        got = _probe(env, fmus)
+        if "OPENBLAS_CORETYPE" in env:  # OpenBLAS may report a kernel by its family name (Prescott: Katmai)
+            assert got["blas"] and (env["OPENBLAS_CORETYPE"] != "Haswell" or got["blas"] == ["Haswell"]), \
+                (name, got["blas"])
+        else:
+            assert got["numpy_dispatch"] != ref["numpy_dispatch"], (name, "NPY_DISABLE_CPU_FEATURES had no effect")
+        kernels_seen |= set(got["blas"])
+        assert got["identify"] == ref["identify"], f"{name}: another identified model"
+        if "OPENBLAS_CORETYPE" in env:
+            assert got["imitation"] == ref["imitation"], f"{name}: other imitation commands"
+        else:  # numpy's own SIMD tanh/exp differ in the last bit (measured 1.5e-15 relative)
+            np.testing.assert_allclose(_rows(got["imitation"]), _rows(ref["imitation"]), rtol=IMI_REL, atol=0,
+                                       err_msg=name)
+        for k, b in base.items():
+            r = _rows(got[k])
+            assert np.array_equal(r[:, 4], b[:, 4]), f"{name} {k}: another solver_status"
+            np.testing.assert_allclose(r[:, :4], b[:, :4], rtol=MPC_REL, atol=0, err_msg=f"{name} {k}")
+        ran.append(f"{name} ({'/'.join(got['blas'])})")
+    assert len(kernels_seen) >= 2, f"only one OpenBLAS kernel compared ({kernels_seen})"
+    print("compared:", ", ".join(ran))
