@@ -37,6 +37,7 @@ nav:
       - Plant design notes: plant-notes.md
       - The benchmark ECU: benchmark-ecu.md
       - Identification: identification.md
+      - The same numbers on every machine: numerics.md
       - The MPCs: mpc.md
       - The MPC's success rule: mpc-success-rule.md
       - The imitation controller: imitation.md

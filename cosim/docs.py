@@ -93,6 +93,13 @@ def _json(path: Path) -> dict:
 
 
 # ----------------------------------------------------------------------------- artifacts
+def _shape(meta: dict) -> str:
+    """The kernel's shape hyperparameter and size, from a model's metadata."""
+    if meta.get("basis") == "chebyshev":
+        return f"Chebyshev basis of total degree {meta['degree']} ({meta['n_centers']} basis functions)"
+    return f"RBF σ = {meta['sigma']:.3g}, {meta['n_centers']} Nyström centres"
+
+
 def render_identification(art: Path = ARTIFACTS) -> dict[str, str]:
     """NRMSE of the shipped 1500 rpm and full-range models, and their Bayesian optimisation."""
     svm, arx = _json(art / "svm_lpv_1500rpm.json"), _json(art / "arx_1500rpm.json")
@@ -103,8 +110,9 @@ def render_identification(art: Path = ARTIFACTS) -> dict[str, str]:
     lines = _table(["unseen test data, free run, NRMSE %", "SVM-LPV", "paper", "ARX", "paper"], rows)
     lines += ["", f"Bayesian optimisation: {hp['n_trials']} trials ({hp['method']}, seed {hp['seed']}, "
               f"objective {hp['objective']}), best trial {hp['best_trial']}: "
-              f"γ = [{', '.join(f'{g:.3g}' for g in svm['gamma'])}], σ = {svm['sigma']:.3g}; "
-              f"{svm['n_centers']} Nyström centres, {svm['n_samples']} training samples. "
+              f"γ = [{', '.join(f'{g:.3g}' for g in svm['gamma'])}], {_shape(svm)}; "
+              f"{svm['n_samples']} training samples; cancellation factor on the test data "
+              f"{svm.get('cancellation_factor_test', float('nan')):.3g}. "
               f"Made by `{svm['provenance']['command']}` at {svm['provenance']['git_commit']}."]
     out = {"identify_1500rpm.md": _doc("controllers_fmu/artifacts/svm_lpv_1500rpm.json and arx_1500rpm.json",
                                        lines)}
@@ -128,7 +136,8 @@ def render_identification(art: Path = ARTIFACTS) -> dict[str, str]:
                   + ", ".join(f"{label} {'met' if o else 'MISSED'}" for (_, label), o in zip(OUTPUTS, ok, strict=True))
                   + "."]
     lines += ["", f"Scheduling p_index {full['p_index']}, best trial {hp['best_trial']} of {hp['n_trials']}: "
-              f"γ = [{', '.join(f'{g:.3g}' for g in full['gamma'])}], σ = {full['sigma']:.3g}. "
+              f"γ = [{', '.join(f'{g:.3g}' for g in full['gamma'])}], {_shape(full)}; cancellation factor "
+              f"on the test data {full.get('cancellation_factor_test', float('nan')):.3g}. "
               f"Made by `{full['provenance']['command']}` at {full['provenance']['git_commit']}."]
     out["identify_full_range.md"] = _doc("controllers_fmu/artifacts/svm_lpv_full_range.json and "
                                          "arx_full_range.json", lines)
