@@ -96,7 +96,8 @@ def _json(path: Path) -> dict:
 def _shape(meta: dict) -> str:
     """The kernel's shape hyperparameter and size, from a model's metadata."""
     if meta.get("basis") == "chebyshev":
-        return f"Chebyshev basis of total degree {meta['degree']} ({meta['n_centers']} basis functions)"
+        return (f"Chebyshev basis of total degree {meta['degree']} ({meta['n_centers']} basis functions), "
+                f"penalty decay {meta['decay']:.3g} per degree")
     return f"RBF σ = {meta['sigma']:.3g}, {meta['n_centers']} Nyström centres"
 
 

@@ -429,9 +429,10 @@ def _mpc_head(what: str, paths: list[Path]) -> list[str]:
 def lpv_sources(path: Path = DEFAULT_LPV, alternatives: tuple[Path, ...] = DEFAULT_LPV_ALTERNATIVES) -> dict[str, str]:
     """The SVM-LPV models as the C MPC evaluates them (``mpc_data.h``): per model (``path`` first, then
     ``alternatives``: the choices of LpvMPC.fmu's parameter ``model``, in that order) the kernel form of
-    ``controllers_fmu/lpv/kernel.py`` over the inputs, read with the model's own loader and taken from the
-    ``RbfKernel`` the Python MPC builds (its exponent rows, unscaled weights, centres, derivative scales), and
-    for a speed-scheduled model the centres' speed coordinate, its scaling and training range."""
+    ``controllers_fmu/lpv/kernel.py`` (or the Chebyshev form of ``chebyshev.py``) over the inputs, read with
+    the model's own loader and taken from the evaluator the Python MPC builds (RBF: its exponent rows,
+    unscaled weights, centres, derivative scales; Chebyshev: the weights, the degrees, 1/p_scale), and for a
+    speed-scheduled model the speed column (centres' coordinate or degrees), its scaling and training range."""
     from controllers_fmu.lpv import SvmLpvModel
     from controllers_fmu.lpv.kernel import N_U
 
@@ -445,21 +446,20 @@ def lpv_sources(path: Path = DEFAULT_LPV, alternatives: tuple[Path, ...] = DEFAU
             raise ValueError(f"{p}: the C MPC takes 2 scheduling inputs and at most 256 centres")
         if model.exogenous and tuple(model.exogenous) != ("speed_rpm",):
             raise ValueError(f"{p}: scheduled on {model.exogenous}, the C MPC knows speed_rpm only")
-        cheb = getattr(kern, "basis", "rbf") == "chebyshev"
+        cheb = kern.basis == "chebyshev"
+        # the exogenous (speed) column of the form's rows: centres' coordinate (RBF) or degree (Chebyshev)
+        col = int(np.flatnonzero(model.p_index >= N_U)[0]) if model.exogenous else None
         exo = "0, NULL, 0.0, 1.0, 0.0, 0.0"
         tail = "0, NULL, 0, NULL, {1.0, 1.0}"
         if cheb:
-            deg_all = model.centers.astype(int)
             lines += [f"/* {p.stem}: Chebyshev basis, {kern.n_centers} basis functions */",
                       _dvec(f"MPC_W{t}", kern._wt).rstrip(), _ivec(f"MPC_D{t}", kern.degrees).rstrip()]
             e_ref, c_ref, sigma = "NULL", "NULL", 0.0
             gscale, hscale = [0.0, 0.0], [0.0] * 4
-            dx = "NULL"
-            if model.exogenous:
-                col = int(np.flatnonzero(model.p_index >= N_U)[0])
-                lines.append(_ivec(f"MPC_DX{t}", deg_all[:, col]).rstrip())
-                dx = f"MPC_DX{t}"
-            tail = (f"1, MPC_D{t}, {int(deg_all.max())}, {dx}, "
+            x_ref = "NULL"
+            if col is not None:
+                lines.append(_ivec(f"MPC_DX{t}", model.centers[:, col]).rstrip())
+            tail = (f"1, MPC_D{t}, {int(model.centers.max())}, {'NULL' if col is None else f'MPC_DX{t}'}, "
                     f"{{{_c(kern._inv_scale_l[0])}, {_c(kern._inv_scale_l[1])}}}")
         else:
             lines += [f"/* {p.stem}: {kern.n_centers} centres */",
@@ -467,14 +467,12 @@ def lpv_sources(path: Path = DEFAULT_LPV, alternatives: tuple[Path, ...] = DEFAU
                       _dvec(f"MPC_C{t}", kern.centers).rstrip()]
             e_ref, c_ref, sigma = f"MPC_E{t}", f"MPC_C{t}", kern.sigma
             gscale, hscale = kern._gscale_l, list(np.ravel(kern._hscale_l))
-        if model.exogenous:
-            col = int(np.flatnonzero(model.p_index >= N_U)[0])
+            x_ref = f"MPC_CX{t}"
+            if col is not None:
+                lines.append(_dvec(x_ref, model.centers[:, col]).rstrip())
+        if col is not None:
             lo, hi = model.exogenous_range()
-            cx = "NULL"
-            if not cheb:
-                lines.append(_dvec(f"MPC_CX{t}", model.centers[:, col]).rstrip())
-                cx = f"MPC_CX{t}"
-            exo = (f"1, {cx}, {_c(model.p_offset[col])}, {_c(model.p_scale[col])}, {_c(lo[0])}, "
+            exo = (f"1, {x_ref}, {_c(model.p_offset[col])}, {_c(model.p_scale[col])}, {_c(lo[0])}, "
                    f"{_c(hi[0])}")
         pi = [int(i) for i in kern.p_index]
         entries.append(

@@ -333,7 +333,8 @@ def _print_summary(a: argparse.Namespace, metrics: dict[str, Any], res: Any, svm
     for lab, ours, theirs in (("A", Ab, PAPER_ARX_A), ("B", Bb, PAPER_ARX_B)):
         for r1, r2 in zip(_fmt_matrix(ours), _fmt_matrix(theirs), strict=True):
             print(f"  {lab} ours {r1:40s} paper {r2}")
-    shape = f"degree {res.degree}" if res.degree is not None else f"σ = {res.sigma:.4g}"
+    shape = (f"degree {res.degree}, decay {res.decay:.4g}" if res.degree is not None
+             else f"σ = {res.sigma:.4g}")
     print(f"\nbest γ = {np.array2string(np.asarray(res.gamma), precision=3)}, {shape}, J = {res.value:.4g} "
           f"(trial {metrics['hyperparameters']['best_trial']} of {a.trials}); {svm.basis} basis, "
           f"{svm.n_centers} basis functions; cancellation factor on the test data "
@@ -390,7 +391,7 @@ def _main(argv: list[str]) -> int:
     svm.meta.update(meta)
     t0 = time.perf_counter()
     if a.basis == "chebyshev":
-        prob.fit(res.gamma, res.degree)
+        prob.fit(res.gamma, res.degree, res.decay)
     else:
         prob.fit(res.gamma, res.sigma * (1 + 1e-12))  # a fresh fit (no cached features) for the timing
     timing["svm_fit_s"] = time.perf_counter() - t0
@@ -422,8 +423,8 @@ def _main(argv: list[str]) -> int:
     Ab, Bb = arx_in_bar(arx_1500)
     metrics.update({
         "paper_nrmse_test": PAPER_NRMSE,
-        "hyperparameters": {"gamma": res.gamma, "sigma": res.sigma, "degree": res.degree, "basis": a.basis,
-                            "best_J": res.value, "n_trials": a.trials,
+        "hyperparameters": {"gamma": res.gamma, "sigma": res.sigma, "degree": res.degree, "decay": res.decay,
+                            "basis": a.basis, "best_J": res.value, "n_trials": a.trials,
                             "objective": a.objective,
                             "best_trial": svm.meta["hyperparameter_search"]["best_trial"]},
         "n_centers": svm.n_centers, "n_train": int(len(x)), "data_ranges": ranges,

@@ -378,15 +378,17 @@ def _fresh_step(model, cfg, x, u_prev, ref, d):
 #: 2 QPs at (63.5, -1.1, 93.3), 1.1 % above the optimum (65.19, 1.70, 92.81).
 COLD = ((123.1, 117.8, 130.3), (36.49, 11.0, 92.83), 313.3)
 
-#: Far from normal operation (measured NOx 660-860 ppm, NOx bias estimate 125-275 ppm, NOx limit
-#: binding, the slack active): two local minima at opposite SOI/VGT corners. From a fresh controller
-#: the old method returned status 0 at the worse one, 14-17 % above the global minimum.
+#: Points where one SQP run stops at a local minimum far above the global one, and the second starts
+#: reach the global one (default NOx limit, NOx bias estimate only): found on the shipped model by
+#: ``python benchmarks/find_mpc_points.py`` (kind non_convex; one run 37-83 % above there). The points
+#: belong to the model: re-find them when it is re-identified (issue 14's, 15's and the RBF model's
+#: points no longer are non-convex on the Chebyshev model of issue 27).
 #: Rows: x, u(k-1), torque reference, NOx bias estimate.
 NON_CONVEX = (
-    ((225.4, 169.9, 662.8), (17.46, -1.86, 83.10), 236.6, 154.4),
-    ((285.7, 141.5, 855.0), (52.20, -1.02, 74.64), 103.0, 273.1),
-    ((375.4, 191.5, 793.3), (65.13, -1.49, 96.28), 259.7, 154.7),
-    ((113.5, 148.4, 824.1), (58.75, -1.95, 73.87), 345.2, 125.0),
+    ((436.844, 230.022, 739.856), (18.8826, 8.5607, 97.7486), 230.459, -274.1811),
+    ((181.44, 113.452, 819.994), (72.5321, 6.0978, 80.9636), 248.932, 194.2274),
+    ((291.127, 230.157, 51.818), (37.3742, 10.8242, 98.3342), 339.977, -132.8646),
+    ((285.941, 251.703, 578.661), (33.057, 9.2667, 80.2413), 174.748, -211.1549),
 )
 
 
@@ -425,7 +427,7 @@ def test_non_convex_region_finds_the_global_minimum(shipped, point):
     one = OneStart(model, MpcConfig())
     one.u_prev, one.d = np.array(up), d.copy()
     j1 = ocp_cost(exact.cfg, exact.evaluator, np.array(x), one.step(meas(np.array(x), ref)).u, np.array(up), ref, d)[0]
-    # 14-17 % above on the model of issue 14; 8.5 % at nox824 on the refitted plant's model (issue 15)
+    # 37-83 % above on the Chebyshev model (14-17 % on the model of issue 14, 8.5 % on issue 15's)
     assert (j1 - j_opt) / j_opt > 0.05
 
 

@@ -35,19 +35,20 @@ PREMATURE_REL = 1e-6
 GLOBAL_REL = 1e-4
 
 #: Four reproducible points (x0 torque N*m, p_man kPa, NOx ppm; u(k-1) FQ mg, SOI CAD aTDC, VGT %;
-#: torque reference N*m; disturbance estimate d) and the optimum J* of the true cost (multi-start
-#: IPOPT). The step-length test stopped at A and B short of the optimum (4.5e-4 and 0.61 % above),
-#: at C on a bound with a cheaper minimum just inside it (1.7e-4 above), at D in the far corner of
-#: a far extrapolation (146 % above).
+#: torque reference N*m; disturbance estimate d), the optimum move and J* of the true cost (multi-start
+#: IPOPT), found on the shipped model by ``python benchmarks/find_mpc_points.py``: A and B need more than
+#: two QPs (capped at 2 the move is not verified: status 1), C ends one SQP run on the SOI upper bound
+#: with the optimum far inside it, D has its optimum in a corner of the input box. The points belong to
+#: the model: re-find them when it is re-identified (these are the Chebyshev model's, issue 27).
 POINTS = {
-    "A": ((129.952, 174.193, 276.587), (46.1671, 6.18441, 90.9680), 301.497, (-88.6604, 0.0, -6.60009),
-          (74.9697, -2.0, 91.0997), 217.3149),
-    "B": ((228.257, 81.1430, 86.9464), (33.6320, -0.180688, 75.7988), 84.1537, (-48.3147, 0.0, 116.692),
-          (22.3399, 11.0, 77.9955), 705.9319),
-    "C": ((236.966, 137.535, 215.084), (59.8926, 11.0, 95.4553), 284.949, (-0.375639, 0.0, -0.641062),
-          (68.2928, 9.97984, 95.5834), 131.6525),
-    "D": ((125.257, 239.170, 175.950), (29.6445, 7.01546, 76.2601), 182.740, (-60.7606, 0.0, -49.0430),
-          (80.0, -2.0, 100.0), 9319.0),
+    "A": ((32.439, 253.07, 670.685), (10.6258, 2.9696, 96.9088), 269.831, (0.0, 0.0, 52.2836),
+          (60.787028, 0.15336, 100.0), 884.3538),
+    "B": ((62.736, 134.647, 198.184), (54.8814, 6.0758, 75.1197), 273.764, (0.0, 0.0, 110.1053),
+          (13.719156, 11.0, 96.49716), 3863.8653),
+    "C": ((261.997, 248.435, 251.718), (47.3081, 5.6772, 77.3876), 111.265, (-84.6372, 0.0, -241.6721),
+          (80.0, -2.0, 100.0), 593656.5016),
+    "D": ((63.796, 254.566, 716.488), (60.145, 9.818, 71.2355), 164.068, (0.0, 0.0, 88.1437),
+          (80.0, 11.0, 70.0), 28788.3764),
 }
 
 

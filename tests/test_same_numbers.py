@@ -6,10 +6,10 @@ What is held, and why (docs/numerics.md):
 * the identification (Chebyshev basis, exactly rounded Gram, deterministic Cholesky, a Bayesian search)
   gives **bit-identical** models;
 * the imitation network's numpy step gives **bit-identical** commands under every OpenBLAS kernel (its
-  mat-vecs are sequential numpy reductions, not BLAS) and within ``IMI_REL`` under another numpy
-  dispatch (numpy's SIMD ``tanh``/``exp`` differ in the last bit: 1.5e-15 measured);
+  mat-vecs are sequential numpy reductions, not BLAS) and within ``IMI_REL`` of each command's scale under
+  another numpy dispatch (numpy's SIMD ``tanh``/``exp`` differ in the last bit);
 * the LPV-MPC (the Python core, LpvMPC.fmu and LpvMPCNative.fmu on the same measurements): the **same
-  solver_status on every cycle** and commands and costs within ``MPC_REL`` relative. Measured on this
+  solver_status on every cycle** and commands and costs within ``MPC_REL`` of each column's scale. Measured on this
   machine, 60 cycles at 1500 rpm, Haswell against SkylakeX: at most 4.8e-13 N·m-scale absolute (a few
   ulp; the MPC's condensing still calls BLAS for its small products). With the old RBF model the same
   comparison differed by 2e-5 (issue 27): its kernel sums cancelled 9 digits.
@@ -33,10 +33,12 @@ from cosim.build import build_any
 
 PROBE = Path(__file__).resolve().parent / "fixtures" / "same_numbers_probe.py"
 REPO = Path(__file__).resolve().parents[1]
-#: the LPV-MPC's commands and costs across settings, relative (measured 4.8e-13 absolute on ~70 mg: 7e-15)
+#: the LPV-MPC's commands and costs across settings, relative to each column's largest magnitude
+#: (measured 4.8e-13 absolute on commands up to 80 mg: 6e-15)
 MPC_REL = 1e-10
 #: the imitation step under another numpy dispatch (np.tanh / np.exp of another instruction set), relative
-#: (measured 1.5e-15 with X86_V3 and X86_V4 off; bit-identical under every OpenBLAS kernel)
+#: to each command's largest magnitude (measured 1.8e-16 with X86_V3 and X86_V4 off: 1.4e-14 mg on 80 mg,
+#: 1.8e-15 CAD on an SOI of -0.016 CAD; bit-identical under every OpenBLAS kernel)
 IMI_REL = 1e-13
 
 
@@ -85,12 +87,20 @@ def _rows(hexrows: list[list[str]]) -> np.ndarray:
     return np.array([[float.fromhex(v) for v in r] for r in hexrows])
 
 
+def assert_close(got: np.ndarray, want: np.ndarray, rel: float, what: str) -> None:
+    """Every element within ``rel`` times the largest magnitude of its column (a command near zero, an
+    SOI of -0.016 CAD, is judged on the command's scale, not on its own)."""
+    scale = np.abs(want).max(axis=0)
+    worst = (np.abs(got - want) / np.where(scale > 0, scale, 1.0)).max()
+    assert worst <= rel, f"{what}: {worst:.2e} of the column's scale > {rel:.0e}"
+
+
 def test_every_kernel_and_dispatch_gives_the_same_numbers(fmus):
     ref = _probe({}, fmus)
     base = {k: _rows(ref[k]) for k in ("lpv_core", "lpv_native", "lpv_fmu")}
     # within one process the Python FMU is the core, and the C MPC is the Python's to a few ulp
     assert np.array_equal(base["lpv_core"], base["lpv_fmu"])
-    np.testing.assert_allclose(base["lpv_native"], base["lpv_core"], rtol=MPC_REL, atol=0)
+    assert_close(base["lpv_native"], base["lpv_core"], MPC_REL, "LpvMPCNative against the core")
     assert np.ptp(base["lpv_core"][:, 0]) > 5.0, "a loop that moves"
     kernels_seen = set(ref["blas"])
     ran = []
@@ -106,12 +116,11 @@ def test_every_kernel_and_dispatch_gives_the_same_numbers(fmus):
         if "OPENBLAS_CORETYPE" in env:
             assert got["imitation"] == ref["imitation"], f"{name}: other imitation commands"
         else:  # numpy's own SIMD tanh/exp differ in the last bit (measured 1.5e-15 relative)
-            np.testing.assert_allclose(_rows(got["imitation"]), _rows(ref["imitation"]), rtol=IMI_REL, atol=0,
-                                       err_msg=name)
+            assert_close(_rows(got["imitation"]), _rows(ref["imitation"]), IMI_REL, f"{name} imitation")
         for k, b in base.items():
             r = _rows(got[k])
             assert np.array_equal(r[:, 4], b[:, 4]), f"{name} {k}: another solver_status"
-            np.testing.assert_allclose(r[:, :4], b[:, :4], rtol=MPC_REL, atol=0, err_msg=f"{name} {k}")
+            assert_close(r[:, :4], b[:, :4], MPC_REL, f"{name} {k}")
         ran.append(f"{name} ({'/'.join(got['blas'])})")
     assert len(kernels_seen) >= 2, f"only one OpenBLAS kernel compared ({kernels_seen})"
     print("compared:", ", ".join(ran))

@@ -35,8 +35,7 @@ from typing import Any
 
 import numpy as np
 
-N_V = 21
-N_U = 3
+from .kernel import N_U, N_V, KernelViews
 
 
 def total_degree_indices(n_p: int, degree: int) -> np.ndarray:
@@ -115,7 +114,7 @@ def basis_values(ps: np.ndarray, degrees: np.ndarray) -> np.ndarray:
     return out if out is not None else np.ones((ps.shape[0], degrees.shape[0]))
 
 
-class ChebKernel:
+class ChebKernel(KernelViews):
     """Evaluation of a Chebyshev form and its derivatives with respect to u: the interface of
     :class:`.kernel.RbfKernel` (the MPC uses either)."""
 
@@ -129,8 +128,6 @@ class ChebKernel:
         if not np.array_equal(d, np.round(d)) or (d.size and d.min() < 0):
             raise ValueError("Chebyshev degrees must be non-negative integers")
         self.degrees = d.astype(int)
-        self.centers = self.degrees.astype(float)  #: the rows of the form (here: degrees), as RbfKernel names them
-        self.sigma = 0.0
         self.p_offset = np.asarray(p_offset, dtype=float).reshape(-1)
         self.p_scale = np.asarray(p_scale, dtype=float).reshape(-1)
         self.p_index = np.asarray(p_index, dtype=int).reshape(-1)
@@ -142,12 +139,12 @@ class ChebKernel:
         self.dmax = int(self.degrees.max()) if self.degrees.size else 0
         self.w = np.ascontiguousarray(w)  #: W (M, 21)
         self._wt = np.ascontiguousarray(w.T)  # (21, M)
+        self._deg_l = [tuple(int(v) for v in row) for row in self.degrees]
         self._pidx_l = [(int(i), float(o), float(sc))
                         for i, o, sc in zip(self.p_index, self.p_offset, self.p_scale, strict=True)]
         self._sidx_l = [(a, o, sc) for a, (_i, o, sc) in enumerate(self._pidx_l)]
         self._inv_scale_l = [1.0 / sc for _i, _o, sc in self._pidx_l]
         self._hscale_l = [[ia * ib for ib in self._inv_scale_l] for ia in self._inv_scale_l]
-        self._cols = [self.degrees[:, a] for a in range(n_p)]
 
     @classmethod
     def from_form(cls, kf: dict[str, Any]) -> ChebKernel:
@@ -170,26 +167,33 @@ class ChebKernel:
         return new
 
     # ------------------------------------------------------------------ one point
-    def _ps(self, vals: Sequence[float], idx: list[tuple[int, float, float]]) -> list[float]:
-        return [(vals[i] - o) / sc for i, o, sc in idx]
+    def _tables(self, vals: Sequence[float], idx: list[tuple[int, float, float]], order: int) -> list[tuple]:
+        """The Chebyshev tables (T[, T'[, T'']]) of every scaled component ps_a = (vals[i_a] - o_a) / s_a."""
+        return [cheb_tables((vals[i] - o) / sc, self.dmax, order) for i, o, sc in idx]
 
-    def _feats(self, ps: list[float], order: int) -> tuple[np.ndarray, list[tuple[np.ndarray, ...]]]:
-        """(F, tables): F rows b, then ∂b/∂ps_a (order ≥ 1); tables per component."""
-        tabs = [tuple(np.array(t) for t in cheb_tables(x, self.dmax, order)) for x in ps]
-        cols = self._cols
-        vals = [tabs[a][0][cols[a]] for a in range(self.n_p)]
-        b = vals[0]
-        for a in range(1, self.n_p):
-            b = b * vals[a]
-        rows = [b]
-        if order >= 1:
-            for a in range(self.n_p):
-                g = None
-                for c in range(self.n_p):
-                    t = tabs[c][1][cols[c]] if c == a else vals[c]
-                    g = t if g is None else g * t
-                rows.append(g)
-        return np.array(rows), tabs
+    def _products(self, tabs: list[tuple], ks: Sequence[int]) -> list[float]:
+        """Π_c tabs[c][ks[c]][d_jc] for every basis function j (left to right): with ks[c] the order of
+        the derivative in component c, the values (0, 0), the gradient rows (1, 0), (0, 1), the
+        Hessian's (2, 0), (1, 1), (0, 2)."""
+        if self.n_p == 2:
+            t0, t1 = tabs[0][ks[0]], tabs[1][ks[1]]
+            return [t0[i] * t1[k] for i, k in self._deg_l]
+        cols = [tabs[c][ks[c]] for c in range(self.n_p)]
+        out = []
+        for d in self._deg_l:
+            v = cols[0][d[0]]
+            for c in range(1, self.n_p):
+                v = v * cols[c][d[c]]
+            out.append(v)
+        return out
+
+    def _unit(self, a: int, b: int | None = None) -> list[int]:
+        """Derivative orders per component for ∂/∂ps_a (and ∂/∂ps_b)."""
+        ks = [0] * self.n_p
+        ks[a] += 1
+        if b is not None:
+            ks[b] += 1
+        return ks
 
     def _contract(self, F: np.ndarray) -> np.ndarray:
         """Σ_j F[r, j] W_j for each row r of F: (R, 21), each sum sequential over j (module doc)."""
@@ -197,84 +201,59 @@ class ChebKernel:
 
     def vec_sched(self, p: Sequence[float] | np.ndarray) -> np.ndarray:
         pl = p.tolist() if isinstance(p, np.ndarray) else list(p)
-        F, _ = self._feats(self._ps(pl, self._sidx_l), 0)
-        return self._contract(F)[0]
+        return self._contract(np.array([self._products(self._tables(pl, self._sidx_l, 0), [0] * self.n_p)]))[0]
 
     def vec(self, u: Sequence[float] | np.ndarray) -> np.ndarray:
         ul = u.tolist() if isinstance(u, np.ndarray) else list(u)
-        F, _ = self._feats(self._ps(ul, self._pidx_l), 0)
-        return self._contract(F)[0]
+        return self._contract(np.array([self._products(self._tables(ul, self._pidx_l, 0), [0] * self.n_p)]))[0]
 
     def eval_lists(self, ul: list[float], grad: bool) -> tuple[list[float], list[float] | None, tuple[Any, ...]]:
         """(v as 21 floats, dv/du row-major (63) or None, cache for :meth:`hess_contract_lists`)."""
-        ps = self._ps(ul, self._pidx_l)
-        F, tabs = self._feats(ps, 2 if grad else 0)
-        r = self._contract(F)
-        v = r[0].tolist()
+        tabs = self._tables(ul, self._pidx_l, 2 if grad else 0)
+        rows = [self._products(tabs, [0] * self.n_p)]
+        if grad:
+            rows += [self._products(tabs, self._unit(a)) for a in range(self.n_p)]
+        r = self._contract(np.array(rows)).tolist()
+        v = r[0]
         if not grad:
-            return v, None, (ps, tabs)
+            return v, None, (tabs,)
         gl = [0.0] * 63
         for a, (i, _o, _sc) in enumerate(self._pidx_l):
-            ra = r[1 + a].tolist()
+            ra = r[1 + a]
             s = self._inv_scale_l[a]
             for q in range(21):
                 gl[3 * q + i] = ra[q] * s
-        return v, gl, (ps, tabs)
+        return v, gl, (tabs,)
 
     def hess_contract_lists(self, cache: tuple[Any, ...], omega: list[float]) -> list[float]:
         """Σ_q ω_q ∂²v_q/∂u² (9 floats): wk_j = Σ_q ω_q W_jq (sequential over q), then
         Σ_j wk_j ∂²b_j/∂ps_a∂ps_b (sequential over j), times 1/(p_scale_a p_scale_b)."""
-        _ps, tabs = cache
+        (tabs,) = cache
         if len(tabs[0]) < 3:
             raise ValueError("hess_contract needs the cache of eval_lists(..., grad=True)")
-        wk = seq_sum0(np.array(omega)[:, None] * self._wt)  # (M,)
-        cols = self._cols
+        wk = seq_sum0(np.array(omega)[:, None] * self._wt).tolist()  # (M,)
         h = [0.0] * 9
         for a in range(self.n_p):
             for b in range(a, self.n_p):
-                d = None
-                for c in range(self.n_p):
-                    k = (2 if a == b == c else 1 if c in (a, b) else 0)
-                    t = tabs[c][k][cols[c]]
-                    d = t if d is None else d * t
-                m = _seq_sum_1d(wk * d)
+                m = 0.0
+                for wj, dj in zip(wk, self._products(tabs, self._unit(a, b)), strict=True):
+                    m += wj * dj
                 ia, ib = self._pidx_l[a][0], self._pidx_l[b][0]
                 h[3 * ia + ib] = h[3 * ib + ia] = m * self._hscale_l[a][b]
         return h
 
-    # ------------------------------------------------------------------ numpy views
-    def vec_and_grad(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        v, g, _ = self.eval_lists(np.asarray(u, dtype=float).tolist(), True)
-        return np.array(v), np.array(g).reshape(N_V, N_U)
-
-    def vec_grad_cache(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple[Any, ...]]:
-        v, g, cache = self.eval_lists(np.asarray(u, dtype=float).tolist(), True)
-        return np.array(v), np.array(g).reshape(N_V, N_U), cache
-
-    def hess_contract(self, cache: tuple[Any, ...], omega: np.ndarray) -> np.ndarray:
-        return np.array(self.hess_contract_lists(cache, np.asarray(omega, dtype=float).tolist())).reshape(N_U, N_U)
-
     def vec_grad_hess(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(v, dv/du (21, 3), ∂²v/∂u² (21, 3, 3)) explicitly (the reference the contraction is tested against)."""
-        ul = np.asarray(u, dtype=float).tolist()
-        ps = self._ps(ul, self._pidx_l)
-        tabs = [tuple(np.array(t) for t in cheb_tables(x, self.dmax, 2)) for x in ps]
-        cols = self._cols
-        v = self._contract(self._feats(ps, 0)[0])[0]
+        tabs = self._tables(np.asarray(u, dtype=float).tolist(), self._pidx_l, 2)
         g = np.zeros((N_V, N_U))
         h = np.zeros((N_V, N_U, N_U))
+        v = self._contract(np.array([self._products(tabs, [0] * self.n_p)]))[0]
         for a in range(self.n_p):
+            ia = self.p_index[a]
+            g[:, ia] = self._contract(np.array([self._products(tabs, self._unit(a))]))[0] * self._inv_scale_l[a]
             for b in range(self.n_p):
-                d = np.ones(self.n_centers)
-                for c in range(self.n_p):
-                    k = (2 if a == b == c else 1 if c in (a, b) else 0)
-                    d = d * tabs[c][k][cols[c]]
-                ia, ib = self.p_index[a], self.p_index[b]
-                h[:, ia, ib] = self._contract(d[None])[0] * self._hscale_l[a][b]
-            d = np.ones(self.n_centers)
-            for c in range(self.n_p):
-                d = d * tabs[c][1 if c == a else 0][cols[c]]
-            g[:, self.p_index[a]] = self._contract(d[None])[0] * self._inv_scale_l[a]
+                d2 = self._contract(np.array([self._products(tabs, self._unit(a, b))]))[0]
+                h[:, ia, self.p_index[b]] = d2 * self._hscale_l[a][b]
         return v, g, h
 
     # ------------------------------------------------------------------ many points

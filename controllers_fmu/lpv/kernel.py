@@ -79,7 +79,32 @@ def gram(d2: np.ndarray, sigma: float) -> np.ndarray:
     return np.exp(d2 * (-0.5 / sigma))
 
 
-class RbfKernel:
+class KernelViews:
+    """The numpy views of a kernel form's hot path (:meth:`eval_lists`, :meth:`hess_contract_lists`),
+    shared by :class:`RbfKernel` and :class:`.chebyshev.ChebKernel`."""
+
+    def eval_lists(self, ul: list[float], grad: bool) -> tuple[list[float], list[float] | None, tuple[Any, ...]]:
+        raise NotImplementedError
+
+    def hess_contract_lists(self, cache: tuple[Any, ...], omega: list[float]) -> list[float]:
+        raise NotImplementedError
+
+    def vec_and_grad(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(v (21,), dv/du (21, 3)): :meth:`eval_lists` as arrays."""
+        v, g, _ = self.eval_lists(np.asarray(u, dtype=float).tolist(), True)
+        return np.array(v), np.array(g).reshape(N_V, N_U)
+
+    def vec_grad_cache(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple[Any, ...]]:
+        """(v, dv/du, cache for :meth:`hess_contract`)."""
+        v, g, cache = self.eval_lists(np.asarray(u, dtype=float).tolist(), True)
+        return np.array(v), np.array(g).reshape(N_V, N_U), cache
+
+    def hess_contract(self, cache: tuple[Any, ...], omega: np.ndarray) -> np.ndarray:
+        """Σ_q ω_q ∂²v_q/∂u² (3, 3): :meth:`hess_contract_lists` as an array."""
+        return np.array(self.hess_contract_lists(cache, np.asarray(omega, dtype=float).tolist())).reshape(N_U, N_U)
+
+
+class RbfKernel(KernelViews):
     """Fast evaluation of a kernel form and its derivatives with respect to u (see module doc).
 
     The point methods are not re-entrant across threads (one preallocated buffer).
@@ -219,21 +244,6 @@ class RbfKernel:
                 val = t / s2 - (m0 / self.sigma if a == b else 0.0)
                 h[3 * self._pidx_l[a][0] + self._pidx_l[b][0]] = val * self._hscale_l[a][b]
         return h
-
-    # ------------------------------------------------------------------ numpy views of the hot path
-    def vec_and_grad(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(v (21,), dv/du (21, 3)): :meth:`eval_lists` as arrays."""
-        v, g, _ = self.eval_lists(np.asarray(u, dtype=float).tolist(), True)
-        return np.array(v), np.array(g).reshape(N_V, N_U)
-
-    def vec_grad_cache(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple[Any, ...]]:
-        """(v, dv/du, cache for :meth:`hess_contract`)."""
-        v, g, cache = self.eval_lists(np.asarray(u, dtype=float).tolist(), True)
-        return np.array(v), np.array(g).reshape(N_V, N_U), cache
-
-    def hess_contract(self, cache: tuple[Any, ...], omega: np.ndarray) -> np.ndarray:
-        """Σ_q ω_q ∂²v_q/∂u² (3, 3): :meth:`hess_contract_lists` as an array."""
-        return np.array(self.hess_contract_lists(cache, np.asarray(omega, dtype=float).tolist())).reshape(N_U, N_U)
 
     # ------------------------------------------------------------------ explicit reference
     def vec_grad_hess(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

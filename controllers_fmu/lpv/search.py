@@ -41,6 +41,7 @@ class SearchResult:
     history: list[dict[str, Any]] = field(default_factory=list)
     seconds: float = 0.0
     degree: int | None = None  #: the Chebyshev kernel's total degree (None for the RBF kernel)
+    decay: float | None = None  #: the Chebyshev kernel's penalty growth per degree (None for the RBF kernel)
 
 
 def validation_cost(model: Any, segments: Sequence[tuple[np.ndarray, np.ndarray]],
@@ -74,6 +75,7 @@ def optimize_hyperparameters(
     per_state_gamma: bool = True,
     log10_gamma: tuple[float, float] = (-1.0, 8.0),
     log10_sigma: tuple[float, float] = (-2.5, 3.0),
+    log10_decay: tuple[float, float] = (0.0, 5.0),
     sampler: str = "tpe",
     callback: Callable[[dict[str, Any]], None] | None = None,
 ) -> SearchResult:
@@ -101,27 +103,28 @@ def optimize_hyperparameters(
     best = math.inf
 
     cheb = getattr(problem, "basis", "rbf") == "chebyshev"
-    shape = "degree" if cheb else "sigma"
 
-    def params_of(trial: Any) -> tuple[list[float], float]:
+    def params_of(trial: Any) -> tuple[list[float], dict[str, Any]]:
+        """(γ, the kernel's shape as keywords of ``problem.fit``)."""
         if per_state_gamma:
             g = [10.0 ** trial.suggest_float(f"log10_gamma_{i}", *log10_gamma) for i in range(3)]
         else:
             g = [10.0 ** trial.suggest_float("log10_gamma", *log10_gamma)] * 3
         if cheb:
-            return g, trial.suggest_int("degree", 1, problem.max_degree)
-        return g, 10.0 ** trial.suggest_float("log10_sigma", *log10_sigma)
+            return g, {"degree": trial.suggest_int("degree", 1, problem.max_degree),
+                       "decay": 10.0 ** trial.suggest_float("log10_decay", *log10_decay)}
+        return g, {"sigma": 10.0 ** trial.suggest_float("log10_sigma", *log10_sigma)}
 
     def f(trial: Any) -> float:
         nonlocal best
         ts = time.perf_counter()
-        g, s = params_of(trial)
+        g, shape = params_of(trial)
         try:
-            J = validation_cost(problem.fit(g, s), validation, scale, objective)
+            J = validation_cost(problem.fit(g, **shape), validation, scale, objective)
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
             J = J_FAIL
         best = min(best, J)
-        rec = {"trial": trial.number, "value": J, "best_so_far": best, "gamma": g, shape: s,
+        rec = {"trial": trial.number, "value": J, "best_so_far": best, "gamma": g, **shape,
                "seconds": time.perf_counter() - ts}
         history.append(rec)
         if callback is not None:
@@ -134,10 +137,11 @@ def optimize_hyperparameters(
                                       "seed": seed, "n_trials": n_trials, "objective": objective,
                                       "per_state_gamma": per_state_gamma, "best_trial": bt["trial"],
                                       "best_value": bt["value"], "log10_gamma_bounds": list(log10_gamma),
-                                      **({"degree_bounds": [1, problem.max_degree]} if cheb
+                                      **({"degree_bounds": [1, problem.max_degree],
+                                          "log10_decay_bounds": list(log10_decay)} if cheb
                                          else {"log10_sigma_bounds": list(log10_sigma)}),
                                       "cost": "mean over validation samples and states of ((x_hat - x)/std_val)^2"}}
-    model = problem.fit(bt["gamma"], bt[shape], meta)
-    if cheb:
-        return SearchResult(bt["gamma"], None, bt["value"], model, history, time.perf_counter() - t0, bt["degree"])
-    return SearchResult(bt["gamma"], bt["sigma"], bt["value"], model, history, time.perf_counter() - t0)
+    keys = ("degree", "decay") if cheb else ("sigma",)
+    model = problem.fit(bt["gamma"], **{k: bt[k] for k in keys}, meta=meta)
+    return SearchResult(bt["gamma"], bt.get("sigma"), bt["value"], model, history, time.perf_counter() - t0,
+                        bt.get("degree"), bt.get("decay"))

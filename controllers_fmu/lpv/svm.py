@@ -69,6 +69,7 @@ Machines", 2002, ch. 6, fixed-size LS-SVM). The result has the same
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -337,6 +338,31 @@ def _gammas(gamma: float | np.ndarray | list[float]) -> np.ndarray:
     return g
 
 
+def _prepare(prob: Any, x: np.ndarray, u: np.ndarray, x_next: np.ndarray, p_index: tuple[int, ...], w0: float,
+             meta: dict[str, Any] | None, exogenous: tuple[str, ...]) -> None:
+    """The training data of an identification problem (:class:`LpvProblem`, :class:`ChebLpvProblem`),
+    checked and scaled: sets ``sc``, ``Z`` (regressors), ``P`` (scaled schedule), ``Y`` (scaled
+    targets), ``n`` and ``meta_base`` on ``prob``."""
+    x = np.asarray(x, float)
+    u = np.asarray(u, float)
+    y = np.asarray(x_next, float)
+    n_u = N_U + len(exogenous)
+    if not (x.shape[0] == u.shape[0] == y.shape[0]) or x.shape[1] != N_X or y.shape[1] != N_X or u.shape[1] != n_u:
+        raise ValueError(f"bad shapes x{x.shape} u{u.shape} x_next{y.shape} (u: 3 inputs + exogenous {exogenous})")
+    if not all(0 <= int(i) < n_u for i in p_index):
+        raise ValueError(f"p_index {p_index} outside u_ext of width {n_u}")
+    prob.sc = LpvScaling.from_data(np.vstack([x, y]), u, p_index, w0)
+    prob.Z = prob.sc.regressor(x, u)
+    prob.P = prob.sc.sched(u)
+    prob.Y = y / prob.sc.x_scale
+    prob.n = x.shape[0]
+    prob.meta_base = {
+        "n_samples": int(prob.n), "p_index": list(prob.sc.p_index),
+        "x_min": x.min(0), "x_max": x.max(0), "u_min": u.min(0), "u_max": u.max(0),
+        "scaling": prob.sc.to_dict(), "exogenous": list(exogenous), **(meta or {}),
+    }
+
+
 class LpvProblem:
     """Training data prepared once; :meth:`fit` solves for any (γ, σ) cheaply.
 
@@ -347,25 +373,8 @@ class LpvProblem:
     def __init__(self, x: np.ndarray, u: np.ndarray, x_next: np.ndarray, *,
                  p_index: tuple[int, ...] = (0, 1), n_centers: int | None = None, w0: float = 1.0,
                  meta: dict[str, Any] | None = None, exogenous: tuple[str, ...] = ()):
-        x = np.asarray(x, float)
-        u = np.asarray(u, float)
-        y = np.asarray(x_next, float)
-        n_u = N_U + len(exogenous)
-        if not (x.shape[0] == u.shape[0] == y.shape[0]) or x.shape[1] != N_X or y.shape[1] != N_X or u.shape[1] != n_u:
-            raise ValueError(f"bad shapes x{x.shape} u{u.shape} x_next{y.shape} (u: 3 inputs + exogenous {exogenous})")
-        if not all(0 <= int(i) < n_u for i in p_index):
-            raise ValueError(f"p_index {p_index} outside u_ext of width {n_u}")
-        self.sc = LpvScaling.from_data(np.vstack([x, y]), u, p_index, w0)
-        self.Z = self.sc.regressor(x, u)
-        self.P = self.sc.sched(u)
-        self.Y = y / self.sc.x_scale
-        self.n = x.shape[0]
+        _prepare(self, x, u, x_next, p_index, w0, meta, exogenous)
         self.dense = n_centers is None or n_centers >= self.n
-        self.meta_base = {
-            "n_samples": int(self.n), "p_index": list(self.sc.p_index),
-            "x_min": x.min(0), "x_max": x.max(0), "u_min": u.min(0), "u_max": u.max(0),
-            "scaling": self.sc.to_dict(), "exogenous": list(exogenous), **(meta or {}),
-        }
         if self.dense:
             self.centers = self.P
             self.D2 = sqdist(self.P, self.P)
@@ -507,14 +516,14 @@ def det_cholesky_solve(H: np.ndarray, b: np.ndarray, refine: int = 2) -> np.ndar
 
 
 class ChebLpvProblem:
-    """Training data prepared once for the Chebyshev polynomial kernel; :meth:`fit` for any (γ, degree).
+    """Training data prepared once for the Chebyshev polynomial kernel; :meth:`fit` for any (γ, degree, decay).
 
     Features ``b(ps) ⊗ z`` (basis functions of total degree ≤ ``max_degree`` in the scaled schedule,
     :mod:`.chebyshev`, times the regressor z = [xs, us, w0]); the LS-SVM with the kernel b(p)ᵀb(q) is the
-    ridge regression ``(FᵀF + γ_i⁻¹ I) w_i = Fᵀ Y_i`` per state (paper eq. 16 in the primal, the feature
-    space being finite). FᵀF and FᵀY are formed once, exactly rounded, for the largest degree; the basis
-    of a lower degree is their leading block (the basis is ordered by total degree). Every fit is
-    deterministic to the bit on every machine (:func:`det_cholesky_solve`).
+    ridge regression ``(FᵀF + γ_i⁻¹ D) w_i = Fᵀ Y_i`` per state, D the :meth:`penalty` (paper eq. 16 in
+    the primal, the feature space being finite). FᵀF and FᵀY are formed once, exactly rounded, for the
+    largest degree; the basis of a lower degree is their leading block (the basis is ordered by total
+    degree). Every fit is deterministic to the bit on every machine (:func:`det_cholesky_solve`).
     """
 
     basis = "chebyshev"
@@ -522,28 +531,11 @@ class ChebLpvProblem:
     def __init__(self, x: np.ndarray, u: np.ndarray, x_next: np.ndarray, *,
                  p_index: tuple[int, ...] = (0, 1), max_degree: int = 4, w0: float = 1.0,
                  meta: dict[str, Any] | None = None, exogenous: tuple[str, ...] = ()):
-        x = np.asarray(x, float)
-        u = np.asarray(u, float)
-        y = np.asarray(x_next, float)
-        n_u = N_U + len(exogenous)
-        if not (x.shape[0] == u.shape[0] == y.shape[0]) or x.shape[1] != N_X or y.shape[1] != N_X or u.shape[1] != n_u:
-            raise ValueError(f"bad shapes x{x.shape} u{u.shape} x_next{y.shape} (u: 3 inputs + exogenous {exogenous})")
-        if not all(0 <= int(i) < n_u for i in p_index):
-            raise ValueError(f"p_index {p_index} outside u_ext of width {n_u}")
         if int(max_degree) < 1:
             raise ValueError("max_degree must be at least 1")
         self.max_degree = int(max_degree)
-        self.sc = LpvScaling.from_data(np.vstack([x, y]), u, p_index, w0)
-        self.Z = self.sc.regressor(x, u)
-        self.P = (u[:, list(self.sc.p_index)] - self.sc.p_offset) / self.sc.p_scale
-        self.Y = y / self.sc.x_scale
-        self.n = x.shape[0]
+        _prepare(self, x, u, x_next, p_index, w0, meta, exogenous)
         self.degrees = total_degree_indices(len(self.sc.p_index), self.max_degree)
-        self.meta_base = {
-            "n_samples": int(self.n), "p_index": list(self.sc.p_index),
-            "x_min": x.min(0), "x_max": x.max(0), "u_min": u.min(0), "u_max": u.max(0),
-            "scaling": self.sc.to_dict(), "exogenous": list(exogenous), **(meta or {}),
-        }
         B = basis_values(self.P, self.degrees)  # (N, M)
         nz = self.Z.shape[1]
         F = (B[:, :, None] * self.Z[:, None, :]).reshape(self.n, -1)  # column j * nz + l
@@ -554,25 +546,43 @@ class ChebLpvProblem:
         """Basis functions of total degree ≤ ``degree``."""
         return int((self.degrees.sum(1) <= degree).sum())
 
-    def fit(self, gamma: float | np.ndarray, degree: int, meta: dict[str, Any] | None = None) -> SvmLpvModel:
-        """Solve the ridge LS-SVM for (γ per state, degree) and return the model in the Chebyshev form."""
+    def penalty(self, degree: int, decay: float) -> np.ndarray:
+        """The regulariser's weight of every feature column, ``decay ** (total degree of its basis
+        function)`` (powers by repeated multiplication: no libm), for the basis of ``degree``."""
+        pw = [1.0]
+        for _ in range(degree):
+            pw.append(pw[-1] * decay)
+        tot = self.degrees[: self.n_basis(degree)].sum(1)
+        return np.repeat(np.array([pw[t] for t in tot]), self.nz)
+
+    def fit(self, gamma: float | np.ndarray, degree: int, decay: float = 1.0,
+            meta: dict[str, Any] | None = None) -> SvmLpvModel:
+        """Solve the ridge LS-SVM for (γ per state, degree, decay) and return the model in the Chebyshev
+        form. The regulariser weighs the coefficients of a basis function of total degree n by
+        ``decay ** n`` (1: the plain ridge): the growth with the degree that the RBF kernel's norm
+        imposes, which a wide RBF kernel turns into its smoothness (docs/identification.md)."""
         g = _gammas(gamma)
         degree = int(degree)
+        decay = float(decay)
         if not 0 <= degree <= self.max_degree:
             raise ValueError(f"degree must be in [0, {self.max_degree}], got {degree}")
+        if not (math.isfinite(decay) and decay >= 1.0):
+            raise ValueError(f"decay must be a finite number >= 1, got {decay}")
         M = self.n_basis(degree)
         k = M * self.nz
         H = self.H[:k, :k]
+        pen = self.penalty(degree, decay)
         w = np.empty((k, N_X))
         for gi in np.unique(g):
             rows = np.flatnonzero(g == gi)
             Hg = H.copy()
-            Hg[np.arange(k), np.arange(k)] += 1.0 / gi
+            Hg[np.arange(k), np.arange(k)] += pen / gi
             w[:, rows] = det_cholesky_solve(Hg, self.b[:k, rows])
         G = w.reshape(M, self.nz, N_X).transpose(0, 2, 1)  # (M, n_x, nz)
         WA, WB, Wc = _physical(np.ascontiguousarray(G), self.sc)
-        info = {**self.meta_base, "gamma": g.tolist(), "degree": degree, "sigma": None,
-                "form": f"Chebyshev polynomial kernel, total degree {degree} ({M} basis functions)",
+        info = {**self.meta_base, "gamma": g.tolist(), "degree": degree, "decay": decay, "sigma": None,
+                "form": f"Chebyshev polynomial kernel, total degree {degree} ({M} basis functions), "
+                        f"penalty decay {decay:.4g} per degree",
                 **(meta or {})}
         return SvmLpvModel(self.degrees[:M].astype(float), 0.0, self.sc.p_offset, self.sc.p_scale,
                            self.sc.p_index, WA, WB, Wc, info, basis="chebyshev")

@@ -61,6 +61,24 @@ typedef struct {
     int has_g;
 } Eval;
 
+/* v = the first 21 sums; dv/du_{p_index[a]} = (row a of the derivative sums [- ps_a v, the RBF form's
+ * centring term]) * scale_a (RbfKernel / ChebKernel.eval_lists) */
+static void finish_eval(const MpcKernel *K, const double acc[63], int grad, const double scale[2],
+                        const double *ps, Eval *ev) {
+    for (int q = 0; q < 21; q++) ev->v[q] = acc[q];
+    ev->has_g = grad;
+    if (!grad) return;
+    memset(ev->g, 0, sizeof ev->g);
+    for (int a = 0; a < 2; a++) {
+        const int i = K->p_index[a];
+        const double *r = acc + 21 * (1 + a);
+        if (ps)
+            for (int q = 0; q < 21; q++) ev->g[3 * q + i] = (r[q] - ps[a] * ev->v[q]) * scale[a];
+        else
+            for (int q = 0; q < 21; q++) ev->g[3 * q + i] = r[q] * scale[a];
+    }
+}
+
 /* chebyshev.cheb_tables: T_n, T'_n, T''_n (n = 0..dmax) at x by the three-term recurrences, in the
  * Python's order of operations */
 static void cheb_tables(double x, int dmax, double *T, double *D, double *D2) {
@@ -96,14 +114,7 @@ static void cheb_eval(const Mpc *m, const double u[3], int grad, Eval *ev) {
             for (int q = 0; q < 21; q++) acc[42 + q] += g1 * w[q];
         }
     }
-    for (int q = 0; q < 21; q++) ev->v[q] = acc[q];
-    ev->has_g = grad;
-    if (!grad) return;
-    memset(ev->g, 0, sizeof ev->g);
-    for (int a = 0; a < 2; a++) {
-        const int i = K->p_index[a];
-        for (int q = 0; q < 21; q++) ev->g[3 * q + i] = acc[21 * (1 + a) + q] * K->inv_scale[a];
-    }
+    finish_eval(K, acc, grad, K->inv_scale, NULL, ev);
 }
 
 /* ChebKernel.hess_contract_lists */
@@ -168,15 +179,7 @@ static void kernel_eval(const Mpc *m, const double u[3], int grad, Eval *ev) {
         acc[q0] = s0, acc[q0 + 1] = s1, acc[q0 + 2] = s2, acc[q0 + 3] = s3, acc[q0 + 4] = s4, acc[q0 + 5] = s5,
         acc[q0 + 6] = s6;
     }
-    for (int q = 0; q < 21; q++) ev->v[q] = acc[q];
-    ev->has_g = grad;
-    if (!grad) return;
-    memset(ev->g, 0, sizeof ev->g);
-    for (int a = 0; a < 2; a++) {
-        const int i = K->p_index[a];
-        const double gs = K->gscale[a], psa = ps[a];
-        for (int q = 0; q < 21; q++) ev->g[3 * q + i] = (acc[21 * (1 + a) + q] - psa * ev->v[q]) * gs;
-    }
+    finish_eval(K, acc, grad, K->gscale, ps, ev);
 }
 
 /* the slice's weights (see Weights) from the speed factors f */
