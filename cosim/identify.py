@@ -164,6 +164,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="kernel of the LS-SVM: chebyshev (polynomial kernel in a Chebyshev basis, the default: "
                          "well conditioned, the same model on every machine) or rbf (the paper's RBF kernel, "
                          "whose optimum cancels 9 digits: docs/identification.md)")
+    ap.add_argument("--max-log10-decay", type=float, default=None,
+                    help="chebyshev: the search's upper bound on log10 of the penalty decay per degree (0: the "
+                         "plain ridge, decay 1). Default 5 with --full-range, 0 at one speed: there the basis is "
+                         "of degree 2, the decay bought 1 %% of validation cost and lost test accuracy, and the "
+                         "LPV-MPC on that model stopped prematurely at a probe point (docs/identification.md)")
     ap.add_argument("--max-degree", type=int, default=4,
                     help="chebyshev: largest total degree the search may choose (default 4)")
     ap.add_argument("--centers", type=int, default=200,
@@ -212,6 +217,10 @@ def _arguments(argv: list[str]) -> argparse.Namespace:
         a.centers = min(a.centers, 80) if a.centers > 0 else 80
     if a.p_index is None:
         a.p_index = [0, 1, 3] if a.full_range else [0, 1]
+    if a.max_log10_decay is None:
+        a.max_log10_decay = 5.0 if a.full_range else 0.0
+    if a.max_log10_decay < 0:
+        build_parser().error("--max-log10-decay must be >= 0")
     return a
 
 
@@ -267,8 +276,9 @@ def _search_svm_lpv(a: argparse.Namespace, prob: LpvProblem, val: tuple[np.ndarr
         bar.set_postfix(J=f"{rec['value']:.3g}", best=f"{rec['best_so_far']:.3g}")
         bar.update(1)
 
+    kw = {"log10_decay": (0.0, a.max_log10_decay)} if a.basis == "chebyshev" else {}
     res = optimize_hyperparameters(prob, [val], n_trials=a.trials, seed=a.seed, objective=a.objective,
-                                   per_state_gamma=not a.shared_gamma, sampler=a.sampler, callback=cb)
+                                   per_state_gamma=not a.shared_gamma, sampler=a.sampler, callback=cb, **kw)
     bar.close()
     return res
 

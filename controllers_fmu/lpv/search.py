@@ -111,8 +111,10 @@ def optimize_hyperparameters(
         else:
             g = [10.0 ** trial.suggest_float("log10_gamma", *log10_gamma)] * 3
         if cheb:
-            return g, {"degree": trial.suggest_int("degree", 1, problem.max_degree),
-                       "decay": 10.0 ** trial.suggest_float("log10_decay", *log10_decay)}
+            deg = trial.suggest_int("degree", 1, problem.max_degree)
+            if log10_decay[1] <= log10_decay[0]:  # a fixed decay: not a dimension of the search
+                return g, {"degree": deg, "decay": 10.0 ** log10_decay[0]}
+            return g, {"degree": deg, "decay": 10.0 ** trial.suggest_float("log10_decay", *log10_decay)}
         return g, {"sigma": 10.0 ** trial.suggest_float("log10_sigma", *log10_sigma)}
 
     def f(trial: Any) -> float:
