@@ -7,16 +7,15 @@ plant's amplification of one.
 * The linear MPC is held equal: every command within ``1e-6``, the same ``solver_status`` on every
   cycle, the per-cycle ``cost`` within ``1e-9`` relative (closed loops at two speeds and fresh-start
   stress points over the whole measurement box).
-* The LPV-MPC cannot be held to those figures, by either implementation: its SVM-LPV model sums 200
-  kernel terms that cancel to a part in ~1e9 (the terms' absolute sum over the result), so one ulp of
-  one ``exp`` or another summation order moves A, B, c by ~1e-7 relative. The Python core itself moves
-  by that much when numpy's OpenBLAS runs another kernel (``OPENBLAS_CORETYPE=Sandybridge`` against
-  the default on this machine), and libm's ``exp`` differs from numpy's in the last bit on ~6 % of the
-  arguments. The KKT success rule then accepts a slightly different iterate (the tolerance is
-  ``KKT_TOL (1 + |J|)``), and in closed loop the controller's memory carries it on. The test holds the
-  C to the Python as closely as the Python holds to itself (``FLOOR_*``, measured between two Python
-  runs with the two OpenBLAS kernels on the same measurements, 2000 cycles at 1500 rpm and 200 stress
-  points): statuses, the commands' and costs' distribution of differences.
+* The LPV-MPC is held to a few ulp (``FLOOR_*``). With the Chebyshev model (issue 27) the model's
+  sums run in the same order on both sides and nothing cancels; what is left is a last-bit difference
+  somewhere in the two SQPs, which the controllers' memories carry on without growing in the converged
+  (Newton) runs. Measured, the same measurements for both: closed loops of 2000 cycles at 1500 and
+  2000 rpm, 1000 with the full-range model and with Gauss-Newton scheduling, 2000 on the transient, 200
+  fresh-start stress points: the same status on every cycle, |du| median 4e-14-8e-13, p90 up to
+  3.5e-11, max 4.3e-11, cost p90 up to 4.5e-13 relative. (With the old RBF model, whose kernel sums
+  cancelled to a part in 1e9, the floor was 5e-5 / 4e-4 / 1e-5, measured against the Python under
+  another OpenBLAS kernel: the Python core now gives the same bits under every kernel.)
 Long loops (10 000 cycles at 1000/1500/2000/2400 rpm, the transient) are marked slow."""
 
 from __future__ import annotations
@@ -42,14 +41,14 @@ ART = Path(__file__).resolve().parents[1] / "controllers_fmu" / "artifacts"
 INS = ("torque_ref_Nm", "torque_Nm", "p_man_kPa", "nox_ppm", "speed_rpm")
 OUTS = ("fuel_mg", "soi_deg_atdc", "vgt_pct_open", "cost", "slack_ppm")
 TWINS = {"LinearMPCNative": "LinearMPC", "LpvMPCNative": "LpvMPC"}
-#: the LPV-MPC's reproducibility floor (see the module doc): at most this share of cycles with another
+#: the C LPV-MPC against the Python (see the module doc): at most this share of cycles with another
 #: status, the median command difference, the 90th percentile of the command difference and of the cost's
-#: relative difference (Python against Python with another OpenBLAS kernel, 2000 cycles at 1500 rpm:
-#: 0.1 % of the cycles, 5e-5, 4e-4, 1e-5; the bounds have a margin of about 3)
-FLOOR_STATUS_SHARE = 0.01
-FLOOR_DU_MEDIAN = 2e-4
-FLOOR_DU_P90 = 2e-3
-FLOOR_COST_P90 = 5e-5
+#: relative difference (measured: 0, 8e-13, 3.5e-11, 4.5e-13 at worst over the loops listed there; the
+#: bounds have a margin of 20-100)
+FLOOR_STATUS_SHARE = 0.0
+FLOOR_DU_MEDIAN = 1e-10
+FLOOR_DU_P90 = 1e-9
+FLOOR_COST_P90 = 1e-11
 
 
 @pytest.fixture(scope="module")
@@ -250,9 +249,7 @@ def _within_floor(du: np.ndarray, dc: np.ndarray, st: np.ndarray) -> None:
 
 @pytest.mark.parametrize("speed", [1500.0, 2000.0])
 def test_lpv_mpc_closed_loop_within_the_floor(fmus, speed):
-    """300 cycles on the same measurements: within the Python core's own reproducibility floor, and
-    equal (1e-6) on the first cycles, before the controllers' memories (u_prev, bias, Hessian term)
-    carry the last-bit differences on."""
+    """300 cycles on the same measurements: within the floor, and equal (1e-6) on the first cycles."""
     meas, py = python_loop(LpvMpc(SvmLpvModel.load(ART / "svm_lpv_1500rpm.npz"), MpcConfig()), 300, speed)
     du, dc, st = differences(py, native_rows(fmus["LpvMPCNative"], meas))
     _within_floor(du, dc, st)
@@ -260,9 +257,8 @@ def test_lpv_mpc_closed_loop_within_the_floor(fmus, speed):
 
 
 def test_lpv_mpc_full_range_model(fmus):
-    """The parameter model='svm_lpv_full_range' (speed in the scheduling, re-sliced per speed). The
-    moves agree to 1e-6 and the costs to 1e-8 up to cycle 6, where the moves part of this loop by 2e-4 (both status 0,
-    the costs equal to 5e-10: a flat valley where the two accept iterates one SQP step apart)."""
+    """The parameter model='svm_lpv_full_range' (speed in the scheduling, re-sliced per speed): within the
+    floor, the first cycles' moves to 1e-6 and costs to 1e-8."""
     meas, py = python_loop(LpvMpc(SvmLpvModel.load(ART / "svm_lpv_full_range.npz"), MpcConfig()), 200, 2000.0)
     du, dc, st = differences(py, native_rows(fmus["LpvMPCNative"], meas, strings={"model": "svm_lpv_full_range"}))
     _within_floor(du, dc, st)
@@ -270,12 +266,12 @@ def test_lpv_mpc_full_range_model(fmus):
 
 
 def test_lpv_mpc_stress_points_within_the_floor(fmus):
-    """Fresh-start problems: one cycle each, no memory; mostly equal to 1e-6."""
+    """Fresh-start problems: one cycle each, no memory; every move to 1e-9, every cost to 1e-12 relative,
+    the same statuses (measured over 200 points: 1.4e-12, 3.6e-14, all equal)."""
     pts = stress_points(80, 5)
     py = stress_rows(None, LpvMpc, SvmLpvModel.load(ART / "svm_lpv_1500rpm.npz"), pts)
     du, dc, st = differences(py, stress_rows(fmus["LpvMPCNative"], None, None, pts))
-    assert np.median(du) <= 1e-6 and (du <= 1e-6).mean() >= 0.85, (np.median(du), (du <= 1e-6).mean())
-    assert st.mean() <= 0.05 and np.median(dc) <= 1e-8, (st.mean(), np.median(dc))
+    assert du.max() <= 1e-9 and dc.max() <= 1e-12 and not st.any(), (du.max(), dc.max(), int(st.sum()))
 
 
 @pytest.mark.parametrize("method", ["frozen", "gauss_newton"])
@@ -287,7 +283,7 @@ def test_lpv_mpc_other_scheduling_methods(fmus, method):
     if method == "frozen":
         # with the Chebyshev model the relaxed frozen iteration ends at its cap on every cycle (status 1):
         # the command is the cap-th iterate from the previous move, so the controller's memory feeds a
-        # few-ulp difference (the condensing's BLAS order) back and it grows about 10x per 10 cycles
+        # few-ulp difference between the C and the Python back and it grows about 10x per 10 cycles
         # (measured at 1500 rpm: below 1e-9 for the first 160 cycles, 0.5 mg by cycle 175). Held equal
         # over the first 120 cycles, statuses over all.
         assert not st.any() and du[:120].max() <= 1e-9 and dc[:120].max() <= 1e-9, (du[:120].max(), dc[:120].max())
@@ -419,7 +415,7 @@ def test_long_loops(fmus, speed, tmp_path):
     memory (u_prev, bias) amplifies the last-bit differences of the two daqp builds by about 1.6 % per cycle
     and the commands part from cycle 2756 (the costs pass 1e-9 relative a little before; the test holds the
     first 1500 cycles there; statuses the same throughout). The LPV-MPC no farther from the
-    Python than the Python is from itself with another OpenBLAS kernel on the same measurements."""
+    Python than the floor, and the Python under another OpenBLAS kernel bit-identical to itself."""
     meas, py = python_loop(LinearMpc(ArxModel.load(ART / "arx_1500rpm.npz"), MpcConfig()), 10_000, speed)
     du, dc, st = differences(py, native_rows(fmus["LinearMPCNative"], meas))
     n = 1500 if speed in (1000.0, "transient") else len(du)
@@ -432,10 +428,8 @@ def test_long_loops(fmus, speed, tmp_path):
     for what, (a, b, c) in (("C", (du, dc, st)), ("Python, other kernel", (fu, fc, fs))):
         print(f"LPV {speed}, {what}: status differs {int(c.sum())}, |du| median {np.median(a):.2e} "
               f"p90 {np.quantile(a, 0.9):.2e} max {a.max():.2e}, cost p90 {np.quantile(b, 0.9):.2e}")
-    if not fu.any():
-        pytest.skip("OPENBLAS_CORETYPE had no effect here: no reference floor to compare with")
-    # one loop against one other loop: the partings are path-dependent, so the figures scatter by a few
-    # times between runs (measured: the C 0.4x-3.6x the floor's p90 over the five loops)
-    assert st.sum() <= 2 * fs.sum() + 10
-    assert np.median(du) <= 5 * np.median(fu) and np.quantile(du, 0.9) <= 5 * np.quantile(fu, 0.9) + 1e-6
+    # the Python core under another OpenBLAS kernel gives the same bits (issue 27), and the C stays within
+    # the floor over the long loops too
+    assert not fu.any() and not fc.any() and not fs.any(), (fu.max(), fc.max(), int(fs.sum()))
+    _within_floor(du, dc, st)
     assert np.quantile(dc, 0.9) <= 10 * np.quantile(fc, 0.9) + 1e-9

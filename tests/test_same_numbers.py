@@ -6,12 +6,15 @@ What is held, and why (docs/numerics.md):
 * the identification (Chebyshev basis, exactly rounded Gram, deterministic Cholesky, a Bayesian search)
   gives **bit-identical** models;
 * the imitation network's numpy step gives **bit-identical** commands under every OpenBLAS kernel (its
-  mat-vecs are sequential numpy reductions, not BLAS) and within ``IMI_REL`` of each command's scale under
+  mat-vecs run in numpy's own matmul loop, not BLAS) and within ``IMI_REL`` of each command's scale under
   another numpy dispatch (numpy's SIMD ``tanh``/``exp`` differ in the last bit);
-* the LPV-MPC (the Python core, LpvMPC.fmu and LpvMPCNative.fmu on the same measurements): the **same
-  solver_status on every cycle** and commands and costs within ``MPC_REL`` of each column's scale. Measured on this
-  machine, 60 cycles at 1500 rpm, Haswell against SkylakeX: at most 4.8e-13 N·m-scale absolute (a few
-  ulp; the MPC's condensing still calls BLAS for its small products). With the old RBF model the same
+* the LPV-MPC (the Python core, LpvMPC.fmu and LpvMPCNative.fmu) on a fixed measurement sequence:
+  **bit-identical** (its hot path is plain floats, the model's sums run in a fixed order, daqp is C);
+* the LPV-MPC in closed loop with the Python plant core: the **same solver_status on every cycle** and
+  commands and costs within ``MPC_REL`` of each column's scale. The plant core is not yet
+  machine-independent (numpy's exp/log and a BLAS dot in its NOx integral: its outputs move in the
+  last bits), so the measurements differ by a few ulp. Measured on this machine, 60 cycles at
+  1500 rpm, Haswell against SkylakeX: at most 4.8e-13 absolute. With the old RBF model the same
   comparison differed by 2e-5 (issue 27): its kernel sums cancelled 9 digits.
 
 A kernel the CPU cannot run is not skipped silently: the test names what it ran, and fails if
@@ -100,7 +103,9 @@ def test_every_kernel_and_dispatch_gives_the_same_numbers(fmus):
     base = {k: _rows(ref[k]) for k in ("lpv_core", "lpv_native", "lpv_fmu")}
     # within one process the Python FMU is the core, and the C MPC is the Python's to a few ulp
     assert np.array_equal(base["lpv_core"], base["lpv_fmu"])
-    assert_close(base["lpv_native"], base["lpv_core"], MPC_REL, "LpvMPCNative against the core")
+    assert ref["open_loop_core"] == ref["open_loop_fmu"]
+    for a, b in (("lpv_native", "lpv_core"), ("open_loop_native", "open_loop_core")):
+        assert_close(_rows(ref[a]), _rows(ref[b]), MPC_REL, f"LpvMPCNative against the core ({b})")
     assert np.ptp(base["lpv_core"][:, 0]) > 5.0, "a loop that moves"
     kernels_seen = set(ref["blas"])
     ran = []
@@ -113,6 +118,8 @@ def test_every_kernel_and_dispatch_gives_the_same_numbers(fmus):
             assert got["numpy_dispatch"] != ref["numpy_dispatch"], (name, "NPY_DISABLE_CPU_FEATURES had no effect")
         kernels_seen |= set(got["blas"])
         assert got["identify"] == ref["identify"], f"{name}: another identified model"
+        for k in ("open_loop_core", "open_loop_fmu", "open_loop_native"):  # the MPC on the same measurements
+            assert got[k] == ref[k], f"{name}: {k} moved"
         if "OPENBLAS_CORETYPE" in env:
             assert got["imitation"] == ref["imitation"], f"{name}: other imitation commands"
         else:  # numpy's own SIMD tanh/exp differ in the last bit (measured 1.5e-15 relative)

@@ -113,6 +113,17 @@ def load_weights(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, str
     return arrays, dict(meta)
 
 
+def sequential_weights(a: np.ndarray) -> np.ndarray:
+    """``a`` as a view that numpy's matmul does not hand to BLAS (a column stride of two doubles): its
+    own inner loop then sums every product term after term from zero, the same bits whatever OpenBLAS
+    kernel the CPU selects (BLAS kernels block the sums differently: the last bit moves). About 3x the
+    time of BLAS's ``dot`` at these sizes, a few microseconds per step (tests/test_same_numbers.py)."""
+    a = np.asarray(a, dtype=np.float64)
+    wide = np.zeros((a.shape[0], 2 * a.shape[1]))
+    wide[:, ::2] = a
+    return wide[:, ::2]
+
+
 class ImitationController:
     """Imitative LPV-MPC: the LSTM network as a per-cycle controller core.
 
@@ -332,40 +343,33 @@ class ImitationController:
 
     def _make_forward(self) -> Callable[[], np.ndarray]:
         """Build the per-step function as a closure over the buffers (free
-        variables load faster than attributes): 16 numpy calls per step with
-        scipy's ``expit``, 18 with numpy alone (19 if the clamp is needed); the four mat-vecs are a
-        multiply and a sequential reduction each, so every CPU gives the same bits."""
+        variables load faster than attributes): 12 numpy calls per step with
+        scipy's ``expit``, 14 with numpy alone (15 if the clamp is needed). The four mat-vecs run on
+        :func:`sequential_weights`: numpy's own loop, not BLAS, so every OpenBLAS kernel gives the
+        same bits."""
+        dot = np.matmul  # on the non-BLAS weights below: numpy's own loop, each sum term after term
         mul, sub, add, tanh, maximum = (
             np.multiply, np.subtract, np.add, np.tanh, np.maximum,
         )
-        reduce = np.add.reduce
-
-        def sdot(wt: np.ndarray, col: np.ndarray, buf: np.ndarray, out: np.ndarray) -> None:
-            """out = wtᵀ col with every sum term after term (numpy's reduction along axis 0): not BLAS,
-            whose kernels sum in another order on every CPU class (docs/numerics.md)."""
-            mul(wt, col, out=buf)
-            reduce(buf, axis=0, out=out)
 
         exp, divide, minimum, expit = np.exp, np.divide, np.minimum, _expit
         ones_z, numer_z, cap_z = self._ones_z, self._numer_z, self._cap_z
         clamp, scipy_path, relu = self._clamp, self.use_scipy, self._relu
-        w1, wg, w3, w4 = (np.ascontiguousarray(a.T) for a in (self._w1, self._wg, self._w3, self._w4))
-        b1, bg, b3, b4 = (np.empty_like(a) for a in (w1, wg, w3, w4))
+        w1, wg, w3, w4 = (sequential_weights(a) for a in (self._w1, self._wg, self._w3, self._w4))
         x, v, z, gc, p, t, w, y = (
             self._x, self._v, self._z, self._gc, self._p, self._t, self._w, self._y,
         )
         a1, h, h1, a3, c, g = self._a1, self._h, self._h1, self._a3, self._c, self._g
         zif, zo, zgp, zgm, p0, p1 = self._zif, self._zo, self._zgp, self._zgm, self._p0, self._p1
         zero1, zero3 = self._zero1, self._zero3
-        xc, vc, h1c, wc = x[:, None], v[:, None], h1[:, None], w[:, None]
 
         def forward() -> np.ndarray:
-            sdot(w1, xc, b1, a1)
+            dot(w1, x, out=a1)
             if relu:
                 maximum(a1, zero1, out=a1)
             else:
                 tanh(a1, out=a1)
-            sdot(wg, vc, bg, z)
+            dot(wg, v, out=z)
             if scipy_path:
                 expit(z, out=z)  # i, f, o, σ(2 z_g), σ(-2 z_g)
             else:
@@ -379,12 +383,12 @@ class ImitationController:
             add(p0, p1, out=c)  # c' = f c + i g
             tanh(c, out=t)
             mul(zo, t, out=h)  # h' = o tanh(c')
-            sdot(w3, h1c, b3, a3)
+            dot(w3, h1, out=a3)
             if relu:
                 maximum(a3, zero3, out=a3)
             else:
                 tanh(a3, out=a3)
-            sdot(w4, wc, b4, y)
+            dot(w4, w, out=y)
             return y
 
         return forward
