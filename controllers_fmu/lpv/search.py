@@ -48,18 +48,20 @@ def validation_cost(model: Any, segments: Sequence[tuple[np.ndarray, np.ndarray]
                     scale: np.ndarray, objective: str = "free_run") -> float:
     """J: mean over segments, samples and states of ((x̂ - x) / scale)².
 
-    Each segment is (X (T+1, 3), U (T, 3)) with X[k+1] the response to U[k].
+    Each segment is (X (T+1, 3), U (T, 3)) with X[k+1] the response to U[k]. A candidate whose free
+    run diverges (overflow: no warning, it is expected of bad hyperparameters) scores ``J_FAIL``.
     """
     num, den = 0.0, 0
     for X, U in segments:
-        if objective == "free_run":
-            Xh = simulate(model, X[0], U)[1:]
-        elif objective == "one_step":
-            Xh = one_step(model, X, U)
-        else:
-            raise ValueError(f"unknown objective {objective!r}")
-        e = (Xh - X[1:]) / scale
-        num += float(np.sum(e * e))
+        with np.errstate(over="ignore", invalid="ignore"):
+            if objective == "free_run":
+                Xh = simulate(model, X[0], U)[1:]
+            elif objective == "one_step":
+                Xh = one_step(model, X, U)
+            else:
+                raise ValueError(f"unknown objective {objective!r}")
+            e = (Xh - X[1:]) / scale
+            num += float(np.sum(e * e))
         den += e.size
     J = num / max(den, 1)
     return J if math.isfinite(J) and J < J_FAIL else J_FAIL
