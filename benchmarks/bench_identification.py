@@ -113,7 +113,8 @@ def main(argv: list[str] | None = None) -> int:
     if a.artifact:
         model = SvmLpvModel.load(a.artifact)
         ts = time_matrices(model)
-        print(f"artifact {a.artifact} ({model.n_centers} centres) matrices(): {_stats(ts)}")
+        rows = "basis functions" if model.basis == "chebyshev" else "centres"
+        print(f"artifact {a.artifact} ({model.n_centers} {rows}, {model.basis}) matrices(): {_stats(ts)}")
         targets.append(Target(f"matrices() of {a.artifact}", float(np.median(ts)) * 1e6, TARGET_MATRICES_US, "us",
                               basis=f"median of {len(ts)} calls"))
     return verdict(targets, a)
