@@ -49,11 +49,16 @@ REPO = Path(__file__).resolve().parent.parent
 NATIVE_DIR = REPO / "fmu_common" / "native"
 FMI2_HEADER = NATIVE_DIR / "fmi2_abi.h"  #: FMI 2.0 types, shared by all our C code
 LAYER = ("fmi2_cs.c", "fmi2_cs.h", "vec_math.h")  #: the shared FMI 2.0 CS layer of every native FMU (+ array math)
+#: the options every build of our C takes, on every platform: no contraction of a*b + c into a fused
+#: multiply-add (GCC contracts by default outside ISO mode; aarch64 and AVX2 targets have FMA) and sqrt
+#: as the instruction (no errno path), so that the native FMUs' arithmetic, with vec_math.h's own
+#: exp and log, gives the same bits wherever it is compiled (docs/numerics.md)
+PORTABLE_CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-math-errno")
 #: how our C is compiled for linux64 (the native FMUs and the Python FMUs' loader)
-CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden")
+CFLAGS = (*PORTABLE_CFLAGS, "-fPIC", "-shared", "-fvisibility=hidden")
 #: the win64 cross-compiler, and its flags (static: the DLL needs no MinGW runtime beside it)
 MINGW = "x86_64-w64-mingw32-gcc"
-WIN_CFLAGS = ("-std=c99", "-O2", "-shared", "-static")
+WIN_CFLAGS = (*PORTABLE_CFLAGS, "-shared", "-static")
 
 
 def c_compiler() -> str | None:
@@ -244,11 +249,11 @@ def build_description(name: str, sources: list[str]) -> str:
 <!-- Rebuild binaries/<platform>/{name}.<so|dll|dylib> from this folder, e.g.
      linux64: cc {' '.join(CFLAGS)} -o {name}.so {' '.join(sources)} -lm
      win64:   {MINGW} {' '.join(WIN_CFLAGS)} -o {name}.dll {' '.join(sources)}
-     darwin64: cc -std=c99 -O2 -dynamiclib -o {name}.dylib {' '.join(sources)}
+     darwin64: cc {' '.join(PORTABLE_CFLAGS)} -dynamiclib -o {name}.dylib {' '.join(sources)}
      The generated files name their source artifact and its SHA-256 in their header comment. -->
 <fmiBuildDescription fmiVersion="3.0">
   <BuildConfiguration modelIdentifier="{name}">
-    <SourceFileSet language="C99" compilerOptions="-std=c99 -O2">
+    <SourceFileSet language="C99" compilerOptions="{' '.join(PORTABLE_CFLAGS)}">
 {files}
     </SourceFileSet>
     <Library name="m"/>

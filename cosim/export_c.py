@@ -15,7 +15,7 @@ the measurement clipping to the sensors' physical ranges and the command box,
 exactly the computation of :class:`controllers_fmu.imitation.ImitationController`
 (``step``). The weights are embedded as ``static const double`` arrays printed
 with 17 significant digits (every float64 round-trips exactly), with the file's
-SHA-256 in a comment. No dynamic allocation, no dependency beyond libm and
+SHA-256 in a comment. No dynamic allocation, no dependency beyond
 ``fmu_common/native/vec_math.h`` (written beside the two files); the whole state
 is a small struct the caller owns (so saving and restoring it is a copy). API::
 
@@ -24,7 +24,7 @@ is a small struct the caller owns (so saving and restoring it is a copy). API::
         in:  torque_ref_Nm, torque_Nm, p_man_kPa, nox_ppm, speed_rpm (finite)
         out: fuel_mg, soi_deg_atdc, vgt_pct_open (clipped to the box)
     int  impc_set_state(impc_state *s, const double h[], const double c[]);
-    const char *impc_kernel(void);          "avx2+fma" or "generic": the core that runs
+    const char *impc_kernel(void);          "avx2" or "generic": the core that runs
 
 The folding (normalisation into the first and last layers, biases as an extra
 column, the four LSTM gates as one product over [a1, h, 1]) is computed in
@@ -32,8 +32,9 @@ float64 by numpy, as the Python core does, so both evaluate the same constants
 (the C starts each product's sum at its bias column). For speed the products are written as
 blocks of rows with one scalar accumulator per row (the compiler vectorises them
 at the baseline target), the weights stored block by block, and the network's
-core is emitted twice: for the baseline target and for AVX2 + FMA, chosen at
-run time (``_matvec``, ``_core``).
+core is emitted twice: for the baseline target and with AVX2 intrinsics, chosen at
+run time (``_matvec``, ``_core``). Both do the same roundings in the same order
+(no fused multiply-add), so they give the same bits.
 """
 
 from __future__ import annotations
@@ -111,19 +112,38 @@ def _blocked(name: str, m: np.ndarray) -> str:
     return _arr(name, m.reshape(nr // rb, rb, nk).transpose(0, 2, 1).reshape(nr // rb * nk, rb))
 
 
-def _matvec(w: str, b: str, x: str, y: str, nk: int, nr: int, relu: bool) -> str:
+def _matvec(w: str, b: str, x: str, y: str, nk: int, nr: int, relu: bool, simd: bool = False) -> str:
     """C statements for ``y[r] = b[r] + sum_k W[r][k] x[k]``, ``w`` holding W as ``_blocked`` writes
     it, ``relu`` applied on the way out if asked. Rows go in blocks whose accumulators are scalars
     of their own, each summing in the order k = 0, 1, ... (no reassociation needed), so that the
     compiler packs a block's accumulators into vector registers (SLP) at any x86-64 target, with
-    no ``-ffast-math``. ``MADD(a, b, c)``: ``a * b + c``, or ``fma`` where it is one instruction."""
+    no ``-ffast-math``; ``MADD(a, b, c)`` is ``a * b + c``, two roundings. With ``simd`` (and
+    blocks of a multiple of 4 rows) the same products and sums as AVX2 intrinsics, four rows to a
+    register (GCC's SLP packs a multiply and an add badly: 10 us a step against 1.2), bit-identical
+    to the scalar statements."""
     rb = _rows_per_block(nr)
+    act = f"    for (int r = 0; r < {nr}; r++) {y}[r] = {y}[r] > 0.0 ? {y}[r] : 0.0;\n" if relu else ""
+    if simd and rb % 4 == 0:
+        acc = [f"a{i}" for i in range(rb // 4)]
+        init = ", ".join(f"{a} = _mm256_loadu_pd({b} + r0 + {4 * i})" for i, a in enumerate(acc))
+        madd = "\n".join(f"            {a} = _mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(wk + {4 * i}), xk), {a});"
+                         for i, a in enumerate(acc))
+        store = "\n".join(f"        _mm256_storeu_pd({y} + r0 + {4 * i}, {a});" for i, a in enumerate(acc))
+        return f"""    for (int r0 = 0; r0 < {nr}; r0 += {rb}) {{ /* {y} = {b} + W {x}, W in {w} */
+        __m256d {init};
+        for (int k = 0; k < {nk}; k++) {{
+            const __m256d xk = _mm256_set1_pd({x}[k]);
+            const double *wk = {w}[r0 / {rb} * {nk} + k];
+{madd}
+        }}
+{store}
+    }}
+{act}"""
     acc = [f"q{i}" for i in range(rb)]
     init = ", ".join(f"{a} = {b}[r0 + {i}]" for i, a in enumerate(acc))
     madd = "\n".join(f"            {a} = MADD(wk[{i}], xk, {a});" for i, a in enumerate(acc))
     store = "\n".join(f"        {y}[r0 + {i}] = {a};" for i, a in enumerate(acc))
     # ReLU as a loop of its own: inside the block it would keep the compiler from packing it
-    act = f"    for (int r = 0; r < {nr}; r++) {y}[r] = {y}[r] > 0.0 ? {y}[r] : 0.0;\n" if relu else ""
     return f"""    for (int r0 = 0; r0 < {nr}; r0 += {rb}) {{ /* {y} = {b} + W {x}, W in {w} */
         double {init};
         for (int k = 0; k < {nk}; k++) {{
@@ -137,20 +157,22 @@ def _matvec(w: str, b: str, x: str, y: str, nk: int, nr: int, relu: bool) -> str
 
 def _core(n: dict[str, object], suffix: str, attr: str) -> str:
     """The network from clipped features to the unclipped command, the state updated, as the C
-    function ``core_<suffix>`` (``attr``: its attributes, e.g. a target)."""
+    function ``core_<suffix>`` (``attr``: its attributes, e.g. a target; suffix ``avx2``: the
+    products as AVX2 intrinsics)."""
     relu = n["activation"] == "relu"
+    simd = suffix == "avx2"
     n1, nh, n3 = n["n1"], n["nh"], n["n3"]
     return f"""{attr}static void core_{suffix}(impc_state *s, const double x[5], double out[IMPC_N_OUT]) {{
     double v[N1 + NH], z[4 * NH], sg[3 * NH], g[NH], th[NH], y3[N3], y4[N4];
-{_matvec("W1", "B1", "x", "v", 5, n1, relu)}{"" if relu else "    vec_tanh(v, v, N1);"}
+{_matvec("W1", "B1", "x", "v", 5, n1, relu, simd)}{"" if relu else "    vec_tanh(v, v, N1);"}
     memcpy(v + N1, s->h, sizeof s->h);
-{_matvec("WG", "BG", "v", "z", n1 + nh, 4 * nh, False)}    vec_sigmoid(z, sg, 3 * NH); /* i, f, o */
+{_matvec("WG", "BG", "v", "z", n1 + nh, 4 * nh, False, simd)}    vec_sigmoid(z, sg, 3 * NH); /* i, f, o */
     vec_tanh(z + 3 * NH, g, NH);
     for (int j = 0; j < NH; j++) s->c[j] = MADD(sg[NH + j], s->c[j], sg[j] * g[j]); /* f c + i g */
     vec_tanh(s->c, th, NH);
     for (int j = 0; j < NH; j++) s->h[j] = sg[2 * NH + j] * th[j];
-{_matvec("W3", "B3", "s->h", "y3", nh, n3, relu)}{"" if relu else "    vec_tanh(y3, y3, N3);"}
-{_matvec("W4", "B4", "y3", "y4", n3, 4, False)}    memcpy(out, y4, IMPC_N_OUT * sizeof *out);
+{_matvec("W3", "B3", "s->h", "y3", nh, n3, relu, simd)}{"" if relu else "    vec_tanh(y3, y3, N3);"}
+{_matvec("W4", "B4", "y3", "y4", n3, 4, False, simd)}    memcpy(out, y4, IMPC_N_OUT * sizeof *out);
 }}
 """
 
@@ -165,7 +187,7 @@ def render(path: Path) -> tuple[str, str]:
     header = f"""/* imitation_net.h - the imitative LPV-MPC network as C99 (generated by python -m cosim export-c).
  * Weights: {path.name}, SHA-256 {sha}
  * FC{n1} ({n['activation']}) - LSTM{nh} - FC{n3} ({n['activation']}) - FC3, normalisation folded in.
- * No dynamic allocation; depends on libm and vec_math.h (fmu_common/native, written beside it) only. */
+ * No dynamic allocation; depends on vec_math.h (fmu_common/native, written beside it) only. */
 #ifndef IMPC_IMITATION_NET_H
 #define IMPC_IMITATION_NET_H
 
@@ -192,8 +214,8 @@ void impc_step(impc_state *s, const double in[IMPC_N_IN], double out[IMPC_N_OUT]
 /* Restore a state from two vectors of IMPC_N_HIDDEN values; -1 (state unchanged) if one is not finite. */
 int impc_set_state(impc_state *s, const double h[IMPC_N_HIDDEN], const double c[IMPC_N_HIDDEN]);
 
-/* The code impc_step runs on this CPU: "avx2+fma" (x86-64 with AVX2 and FMA, asked at run time)
- * or "generic" (C the compiler vectorises for the baseline target, libm's exp and tanh). */
+/* The code impc_step runs on this CPU: "avx2" (x86-64 with AVX2, asked at run time) or "generic"
+ * (C the compiler vectorises for the baseline target); both give the same bits. */
 const char *impc_kernel(void);
 
 #endif
@@ -204,19 +226,19 @@ const char *impc_kernel(void);
  * (SHA-256 {sha}). Do not edit: regenerate.
  *
  * Two builds of the same computation: core_generic, loops in a shape the compiler vectorises at
- * the baseline x86-64 target (SSE2) with libm's exp and tanh (vec_math.h's fallback), and, with
- * GCC or Clang on x86-64, core_avx2 (the same text compiled for AVX2 and FMA, vec_math.h's AVX2
- * exp and tanh), taken when the CPU has both (asked once, at run time). Weights are stored in
+ * the baseline x86-64 target (SSE2), and, with GCC or Clang on x86-64, core_avx2 (the same text
+ * compiled for AVX2), taken when the CPU has it (asked once, at run time). Weights are stored in
  * blocks of rows, input by input, so that each row sums into a scalar of its own and a block's
- * weights are one contiguous run: the two builds differ only by rounding (FMA, exp and tanh
- * within a few ulp of libm's). */
+ * weights are one contiguous run. Both builds do the same multiplications and additions in the same
+ * order (no fused multiply-add: compile with -ffp-contract=off) through vec_math.h's own exp and
+ * tanh (bit-identical in their scalar and AVX2 forms): the same bits on every platform. */
 #include <math.h>
 #include <string.h>
 
 #include "imitation_net.h"
 #if defined(__GNUC__)
 #pragma GCC diagnostic push
-#pragma GCC diagnostic ignored "-Wunused-function" /* vec_math.h's log, which the network does not use */
+#pragma GCC diagnostic ignored "-Wunused-function" /* vec_math.h's functions the network does not use */
 #endif
 #include "vec_math.h"
 #if defined(__GNUC__)
@@ -243,19 +265,17 @@ const char *impc_kernel(void);
 static double clip(double v, double lo, double hi) {{ return v < lo ? lo : (v > hi ? hi : v); }}
 
 #define MADD(a, b, c) ((a) * (b) + (c))
-{_core(n, "generic", "")}#undef MADD
-
+{_core(n, "generic", "")}
 #ifdef IMPC_VEC_AVX2
-#define MADD(a, b, c) fma(a, b, c)
-{_core(n, "avx2", '__attribute__((target("avx2,fma"))) ')}#undef MADD
-#endif
+{_core(n, "avx2", '__attribute__((target("avx2"))) ')}#endif
+#undef MADD
 
 void impc_reset(impc_state *s) {{ memset(s, 0, sizeof *s); }}
 void impc_init(impc_state *s) {{ impc_reset(s); }}
 
 const char *impc_kernel(void) {{
 #ifdef IMPC_VEC_AVX2
-    if (vec_have_avx2()) return "avx2+fma";
+    if (vec_have_avx2()) return "avx2";
 #endif
     return "generic";
 }}

@@ -17,14 +17,15 @@ from fmpy.fmi2 import FMU2Slave
 from controllers_fmu.base import Measurement
 from controllers_fmu.imitation.core import ImitationController, default_weights_path
 from cosim.build import c_compiler
+from cosim.build_native import PORTABLE_CFLAGS
 from cosim.export_c import export_c
 from cosim.master import simulate
 from cosim.scenario import closed_loop_scenario
-from tests.test_native_imitation_speed import cpu_has_avx2_fma
+from tests.test_native_imitation_speed import cpu_has_avx2
 
-#: the builds of the exported network: as shipped (the AVX2 + FMA core where the CPU has both, chosen
-#: at run time) and with the SIMD code compiled out (the generic core: loops vectorised for the
-#: baseline target, libm's exp and tanh), each with every warning an error
+#: the builds of the exported network: as shipped (the AVX2 core where the CPU has it, chosen at run
+#: time) and with the SIMD code compiled out (the generic core: loops vectorised for the baseline
+#: target), each with every warning an error; both with vec_math.h's exp and tanh, no FMA
 BUILDS = {"dispatch": [], "generic": ["-DIMPC_NO_SIMD"]}
 
 
@@ -35,11 +36,11 @@ def net_lib(request, tmp_path_factory):
     assert "SHA-256" in h.read_text() and "static const double WG[" in c.read_text()
     assert (out / "vec_math.h").is_file()  # the folder compiles on its own
     so = out / "libnet.so"
-    subprocess.run([c_compiler(), "-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O2", "-fPIC", "-shared",
+    subprocess.run([c_compiler(), *PORTABLE_CFLAGS, "-pedantic", "-Wall", "-Wextra", "-Werror", "-fPIC", "-shared",
                     *BUILDS[request.param], "-o", str(so), str(c), "-lm"], check=True)
     lib = ctypes.CDLL(str(so))
     lib.impc_kernel.restype = ctypes.c_char_p
-    want = b"avx2+fma" if request.param == "dispatch" and cpu_has_avx2_fma() else b"generic"
+    want = b"avx2" if request.param == "dispatch" and cpu_has_avx2() else b"generic"
     assert lib.impc_kernel() == want
     return lib
 
@@ -79,6 +80,29 @@ def test_exported_c_equals_the_numpy_core(net_lib):
     assert net_lib.impc_set_state(ctypes.byref(_State()), bad, bad) == -1
 
 
+def test_the_two_builds_give_the_same_bits(tmp_path):
+    """The AVX2 core and the generic one (SIMD compiled out) over 2000 random steps from the zero
+    state: the same commands and state, bit for bit (the same operations in the same order)."""
+    _h, c = export_c(default_weights_path(), tmp_path)
+    libs = []
+    for tag, flags in BUILDS.items():
+        so = tmp_path / f"lib{tag}.so"
+        subprocess.run([c_compiler(), *PORTABLE_CFLAGS, "-fPIC", "-shared", *flags, "-o", str(so), str(c), "-lm"],
+                       check=True)
+        libs.append(ctypes.CDLL(str(so)))
+    rng = np.random.default_rng(2)
+    states = [_State() for _ in libs]
+    for lib, st in zip(libs, states, strict=True):
+        lib.impc_reset(ctypes.byref(st))
+    u, ys = (ctypes.c_double * 5)(), [(ctypes.c_double * 3)() for _ in libs]
+    for _ in range(2000):
+        u[:] = rng.uniform([0, 0, 80, 0, 900], [420, 420, 260, 1200, 2600]).tolist()
+        for lib, st, y in zip(libs, states, ys, strict=True):
+            lib.impc_step(ctypes.byref(st), u, y)
+        assert bytes(ys[0]) == bytes(ys[1])
+        assert bytes(states[0]) == bytes(states[1])
+
+
 @pytest.mark.slow
 def test_exported_c_equals_the_numpy_core_over_20000_steps(net_lib):
     worst = _worst_difference_to_numpy(net_lib, 20_000)
@@ -109,7 +133,8 @@ def test_binary_needs_no_python(native_fmu, tmp_path):
         z.extractall(tmp_path)
     so = tmp_path / "binaries" / "linux64" / "ImitationMPCNative.so"
     deps = subprocess.run(["ldd", str(so)], capture_output=True, text=True).stdout
-    assert "python" not in deps and "libm" in deps, deps
+    # libc only: vec_math.h's own exp and tanh leave nothing for libm to supply
+    assert "python" not in deps and "libc" in deps and "libm" not in deps, deps
 
 
 def _chost(exe, where, guid, env=None, steps=200):

@@ -1,6 +1,7 @@
 """The fast imitation step in C: vec_math.h's sigmoid and tanh against libm's, the exported
-network's loops vectorised by the compiler in both builds (the baseline target and the AVX2 + FMA
-core chosen at run time), and (slow) the C loop's median step time against its 2 us target."""
+network's loops vectorised by the compiler in both builds (the baseline target and the AVX2 core
+chosen at run time, neither with a fused multiply-add), and (slow) the C loop's median step time
+against its 2 us target."""
 
 from __future__ import annotations
 
@@ -41,13 +42,13 @@ int simd(void) {
 pytestmark = pytest.mark.skipif(c_compiler() is None, reason="no C compiler")
 
 
-def cpu_has_avx2_fma() -> bool:
-    """Whether this (Linux) CPU has AVX2 and FMA, read from /proc/cpuinfo; False elsewhere."""
+def cpu_has_avx2() -> bool:
+    """Whether this (Linux) CPU has AVX2, read from /proc/cpuinfo; False elsewhere."""
     try:
         flags = next(ln for ln in open("/proc/cpuinfo") if ln.startswith("flags")).split()
     except (OSError, StopIteration):
         return False
-    return "avx2" in flags and "fma" in flags
+    return "avx2" in flags
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +59,7 @@ def shim(tmp_path_factory):
     subprocess.run([c_compiler(), "-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O2", "-fPIC", "-shared",
                     f"-I{NATIVE}", "-o", str(so), str(out / "shim.c"), "-lm"], check=True)
     lib = ctypes.CDLL(str(so))
-    assert lib.simd() == int(cpu_has_avx2_fma())  # the fast path is the one under test where the CPU has it
+    assert lib.simd() == int(cpu_has_avx2())  # the fast path is the one under test where the CPU has it
     return lib
 
 
@@ -112,22 +113,26 @@ def _is_gcc() -> bool:
 
 @pytest.mark.skipif(not _is_gcc(), reason="the check reads GCC's assembly")
 def test_network_loops_are_vectorised_in_both_builds(tmp_path):
-    """The exported network compiled as the FMU is (-std=c99 -O2, no -march): the generic core's
-    multiplications are packed SSE2 (mulpd), the AVX2 core's multiply-adds packed FMA on ymm."""
+    """The exported network compiled as the FMU is (its portable flags, no -march): the generic core's
+    multiplications are packed SSE2 (mulpd), the AVX2 core's packed on ymm (vmulpd), and no fused
+    multiply-add anywhere (contraction off: the two cores and every platform give the same bits)."""
+    from cosim.build_native import PORTABLE_CFLAGS
+
     _h, c = export_c(default_weights_path(), tmp_path)
-    asm = subprocess.run([c_compiler(), "-std=c99", "-O2", "-S", "-o", "-", str(c)], check=True,
+    asm = subprocess.run([c_compiler(), *PORTABLE_CFLAGS, "-S", "-o", "-", str(c)], check=True,
                          capture_output=True, text=True).stdout
     generic = _function_asm(asm, "core_generic")
     packed, scalar = len(re.findall(r"\bmulpd\b", generic)), len(re.findall(r"\bmulsd\b", generic))
-    assert packed >= 60 and scalar <= packed // 10, (packed, scalar)
+    # the scalar ones are vec_math.h's exp and tanh polynomials, inlined (measured: 86 packed, 23 scalar)
+    assert packed >= 60 and scalar <= 40, (packed, scalar)
     avx2 = _function_asm(asm, "core_avx2")
-    fma_pd = len(re.findall(r"\bvfmadd\d+pd\b[^\n]*%ymm", avx2))
-    fma_sd = len(re.findall(r"\bvfmadd\d+sd\b", avx2))
-    assert fma_pd >= 24 and fma_sd <= 2, (fma_pd, fma_sd)
+    mul_pd = len(re.findall(r"\bvmulpd\b[^\n]*%ymm", avx2))
+    assert mul_pd >= 24, mul_pd
+    assert not re.search(r"\bvfn?m(add|sub)\d+[ps]d\b", asm), "a fused multiply-add in the network's code"
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not cpu_has_avx2_fma(), reason="the 2 us target is for x86-64 CPUs with AVX2 and FMA")
+@pytest.mark.skipif(not cpu_has_avx2(), reason="the 2 us target is for x86-64 CPUs with AVX2")
 def test_c_loop_median_step_within_2_us(tmp_path):
     """The C loop of benchmarks/bench_speed_harness.c over 20 000 random measurements: the median
     step time (each call timed; best of three runs, the machine is shared) at most 2 us."""
@@ -172,7 +177,7 @@ int main(void) {
 def test_win64_build_dispatches_under_wine_as_on_linux(tmp_path):
     """The exported network and its run-time dispatch cross-compiled with MinGW-w64 (as the FMU's
     win64 DLL is) run under wine64: the same kernel as the Linux build on this CPU, the same
-    commands within 1e-12."""
+    commands bit for bit."""
     import os
     import shutil
 
@@ -186,7 +191,7 @@ def test_win64_build_dispatches_under_wine_as_on_linux(tmp_path):
     _h, c = export_c(default_weights_path(), tmp_path)
     (tmp_path / "main.c").write_text(WIN_MAIN)
     flags = [f for f in WIN_CFLAGS if f != "-shared"]
-    subprocess.run([c_compiler(), "-std=c99", "-O2", "-I", str(tmp_path), "-o", str(tmp_path / "lin"),
+    subprocess.run([c_compiler(), *WIN_CFLAGS[:4], "-I", str(tmp_path), "-o", str(tmp_path / "lin"),
                     str(tmp_path / "main.c"), str(c), "-lm"], check=True)
     subprocess.run([MINGW, *flags, "-I", str(tmp_path), "-o", str(tmp_path / "win.exe"), str(tmp_path / "main.c"),
                     str(c)], check=True)
@@ -195,5 +200,5 @@ def test_win64_build_dispatches_under_wine_as_on_linux(tmp_path):
     win = subprocess.run([wine, str(tmp_path / "win.exe")], capture_output=True, text=True, env=env, timeout=300,
                          check=True).stdout.split()
     print("linux64:", *lin, "\nwin64 under wine:", *win)
-    assert win[0] == lin[0] == ("avx2+fma" if cpu_has_avx2_fma() else "generic"), (win, lin)
-    assert np.allclose(np.array(win[1:], float), np.array(lin[1:], float), rtol=1e-12, atol=0.0), (win, lin)
+    assert win[0] == lin[0] == ("avx2" if cpu_has_avx2() else "generic"), (win, lin)
+    assert win[1:] == lin[1:], (win, lin)

@@ -1,7 +1,11 @@
 """The win64 binaries of the native FMUs: our C host (tests/native/chost.c) cross-compiled with
-MinGW-w64 runs under wine64 and steps each native FMU's DLL 200 steps; the outputs equal those of
-the linux64 binary stepped by the same host built for Linux, within 1e-12 (absolute, or relative
-where the value is larger than 1); the LPV-MPC within 1e-6 (see ``TOL``).
+MinGW-w64 runs under wine64 and steps each native FMU's DLL 1000 steps, once with the host's x87
+precision control set to 53 bits and once to 64 (set after loading the DLL, before instantiating);
+every output after every step, and every step's status, equal those of the linux64 binary stepped
+by the same host built for Linux, bit for bit. The native FMUs compute every exp, log, power, sine
+and cosine themselves (fmu_common/native/vec_math.h) with no fused multiply-add, so neither the
+platform's libm (glibc's and MinGW's exp differ in the last bit; MinGW's runs on x87 and follows the
+precision control) nor the host's floating-point state can change a result.
 
 Needs ``x86_64-w64-mingw32-gcc`` and ``wine64`` (Debian: ``apt-get install gcc-mingw-w64-x86-64
 wine64``); without them the test is skipped, with the reason, unless ``IMPC_REQUIRE_WINE=1`` (set
@@ -23,9 +27,7 @@ from cosim.build_native import MINGW
 
 HERE = Path(__file__).parent
 NATIVE = ("EnginePlantNative", "BenchmarkECUNative", "ImitationMPCNative", "LinearMPCNative", "LpvMPCNative")
-#: the LPV-MPC's SVM-LPV model sums kernel terms that cancel to a part in ~1e9, so the last bit of libm's exp
-#: (glibc's and the MinGW runtime's differ there) moves its commands by ~1e-7 (measured: 3e-7 after 200 steps)
-TOL = {"LpvMPCNative": 1e-6}
+STEPS = 1000
 #: real inputs set before initialisation (the rest keep their start values)
 INPUTS = {
     "EnginePlantNative": {"fuel_mg": 45.0, "soi_deg_atdc": 0.0, "vgt_pct_open": 80.0, "speed_rpm": 1500.0},
@@ -65,34 +67,35 @@ def hosts(tools, tmp_path_factory):
     return out / "chost", out / "chost.exe"
 
 
-def _values(stdout: str) -> dict[int, float]:
-    return {int(a): float(b) for a, b in (line.split("=") for line in stdout.split())}
+def _run(cmd: list[str], env: dict[str, str]) -> list[str]:
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    lines = r.stdout.split("\n")
+    assert len([ln for ln in lines if ln]) == STEPS, r.stdout[-2000:]
+    return lines
 
 
-def test_win64_binaries_under_wine_equal_linux64(tools, hosts, project_fmus, tmp_path):
+@pytest.mark.parametrize("name", NATIVE)
+def test_win64_binaries_under_wine_equal_linux64_bit_for_bit(name, tools, hosts, project_fmus, tmp_path):
     dest = next(iter(project_fmus.values())).parent
     env = {"WINEDEBUG": "-all", "WINEPREFIX": str(tmp_path / "wineprefix"), "PATH": os.environ.get("PATH", ""),
-           "HOME": str(tmp_path)}
-    for name in NATIVE:
-        fmu = build_any(name, dest)
-        where = tmp_path / name
-        with zipfile.ZipFile(fmu) as z:
-            assert f"binaries/win64/{name}.dll" in z.namelist(), f"{name}.fmu has no win64 binary"
-            z.extractall(where)
-        md = read_model_description(str(fmu))
-        vr = {v.name: v.valueReference for v in md.modelVariables}
-        outs = [str(v.valueReference) for v in md.modelVariables
-                if v.causality == "output" and v.type == "Real" and v.name != "solve_time_ms"]
-        args = [f"{vr[k]}={v!r}" for k, v in INPUTS[name].items()] + outs
-        lin = subprocess.run([str(hosts[0]), str(where / "binaries" / "linux64" / f"{name}.so"),
-                              (where / "resources").as_uri(), md.guid, "0.08", "200", *args],
-                             capture_output=True, text=True, env={}, timeout=60)
-        assert lin.returncode == 0, lin.stderr
-        dll = "Z:" + str(where / "binaries" / "win64" / f"{name}.dll").replace("/", "\\")
-        win = subprocess.run([tools, str(hosts[1]), dll, "file:///Z:" + str(where / "resources"), md.guid, "0.08",
-                              "200", *args], capture_output=True, text=True, env=env, timeout=300)
-        assert win.returncode == 0, win.stderr[-2000:]
-        a, b = _values(lin.stdout), _values(win.stdout)
-        assert sorted(a) == sorted(int(o) for o in outs) and sorted(b) == sorted(a)
-        worst = max(abs(a[k] - b[k]) / max(1.0, abs(a[k])) for k in a)
-        assert worst <= TOL.get(name, 1e-12), (name, worst, a, b)
+           "HOME": str(tmp_path), "CHOST_TRACE": "1"}
+    fmu = build_any(name, dest)
+    where = tmp_path / name
+    with zipfile.ZipFile(fmu) as z:
+        assert f"binaries/win64/{name}.dll" in z.namelist(), f"{name}.fmu has no win64 binary"
+        z.extractall(where)
+    md = read_model_description(str(fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    outs = [("i" if v.type == "Integer" else "") + str(v.valueReference) for v in md.modelVariables
+            if v.causality == "output" and v.type in ("Real", "Integer") and v.name != "solve_time_ms"]
+    args = [f"{vr[k]}={v!r}" for k, v in INPUTS[name].items()] + outs
+    lin = _run([str(hosts[0]), str(where / "binaries" / "linux64" / f"{name}.so"), (where / "resources").as_uri(),
+                md.guid, "0.08", str(STEPS), *args], {"CHOST_TRACE": "1"})
+    assert len(lin[0].split()) == 2 + len(outs), lin[0]
+    dll = "Z:" + str(where / "binaries" / "win64" / f"{name}.dll").replace("/", "\\")
+    for bits in ("53", "64"):
+        win = _run([tools, str(hosts[1]), dll, "file:///Z:" + str(where / "resources"), md.guid, "0.08", str(STEPS),
+                    *args], {**env, "CHOST_X87_PC": bits})
+        diff = next((k for k, (a, b) in enumerate(zip(lin, win, strict=True)) if a != b), None)
+        assert diff is None, (name, bits, lin[diff], win[diff])

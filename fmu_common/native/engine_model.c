@@ -16,10 +16,12 @@
  * Python core would loop for ever (a step of more than MAX_SUBSTEPS air-path substeps) this one
  * refuses the step instead.
  *
- * Speed: the crank-angle loops are written as passes over arrays whose exp and log run four at a
- * time where the CPU has AVX2 and FMA (vec_math.h, chosen at run time; libm elsewhere), within
- * 1 ulp of libm's; the Wiebe terms and NO parcels that are exactly 1 or 0 in double precision
- * are not evaluated.
+ * Math: every exp, log, power, sine and cosine is vec_math.h's own (no libm function but sqrt and
+ * fabs), so the outputs are the same bits on every platform and host (within 1 ulp of libm's for
+ * exp, log, sin and cos; x^y as exp(y log x)). Speed: the crank-angle loops are written as passes
+ * over arrays whose exp and log run four at a time where the CPU has AVX2 (vec_math.h, chosen at
+ * run time, bit-identical to its scalar functions); the Wiebe terms and NO parcels that are
+ * exactly 1 or 0 in double precision are not evaluated.
  *
  * Noise (parameter noise_on): the same four standard normals per step drive the same terms as in
  * the Python core, but drawn from xoshiro256** (seeded by splitmix64 from `seed`) with the
@@ -103,12 +105,15 @@ static void seed_rng(uint64_t *s, uint64_t seed) {
 static void normal_pair(uint64_t *s, double *z0, double *z1) {
     const double u1 = 1.0 - (double)(xoshiro(s) >> 11) * 0x1.0p-53; /* (0, 1] */
     const double u2 = (double)(xoshiro(s) >> 11) * 0x1.0p-53;
-    const double r = sqrt(-2.0 * log(u1));
-    *z0 = r * cos(2.0 * M_PI * u2);
-    *z1 = r * sin(2.0 * M_PI * u2);
+    const double r = sqrt(-2.0 * vm_log(u1));
+    double sn, cs;
+    vm_sincos(2.0 * M_PI * u2, &sn, &cs);
+    *z0 = r * cs;
+    *z1 = r * sn;
 }
 
 /* ------------------------------------------------------------------ helpers (Python semantics) */
+static double cube(double x) { return x * x * x; }
 static double pmax(double a, double b) { return b > a ? b : a; } /* Python max(a, b) */
 static double pmin(double a, double b) { return b < a ? b : a; } /* Python min(a, b) */
 
@@ -122,7 +127,7 @@ static Comp compressor(const Engine *e, double p_im, double omega) {
     const double pi_c = p_im / p_amb, om2 = omega * omega;
     double pik, psi, dpsi_dp;
     if (pi_c > 1.0) {
-        pik = pow(pi_c, K_A);
+        pik = vm_pow(pi_c, K_A);
         psi = e->k_psi * (pik - 1.0) / om2;
         dpsi_dp = e->k_psi * K_A * pik / (pi_c * p_amb * om2);
     } else {
@@ -152,7 +157,7 @@ static Comp compressor(const Engine *e, double p_im, double omega) {
     if (dp > 0.0 && air_a_leak_m2 > 0.0) {
         const double k = air_a_leak_m2 * sqrt(2.0 * e->rho_amb);
         c.w_c += k * dp / sqrt(dp + 1000.0);
-        c.dw -= k * (0.5 * dp + 1000.0) / pow(dp + 1000.0, 1.5);
+        c.dw -= k * (0.5 * dp + 1000.0) / ((dp + 1000.0) * sqrt(dp + 1000.0));
     }
     return c;
 }
@@ -168,7 +173,7 @@ static void turbine(const Engine *e, double p_em, double t_em, double omega, dou
     *w_t = c * d / sq;
     *dw = c * 2.0 * p_em * (0.5 * fabs(d) + delta) / (ad * sq);
     if (p_em > p_amb && *w_t > 0.0) {
-        const double ee = 1.0 - pow(p_amb / p_em, K_E);
+        const double ee = 1.0 - vm_pow(p_amb / p_em, K_E);
         const double c_s = sqrt(2.0 * CP_E * t_em * ee);
         const double bsr = c_s > 1e-6 ? air_r_t_m * omega / c_s : 10.0;
         double eta = air_eta_t_max * (air_eta_t_vgt_closed + (1.0 - air_eta_t_vgt_closed) * u);
@@ -191,10 +196,10 @@ static void integrate(const Engine *e, double x[5], double u_cmd, double n_rpm, 
                       double dt_s, const Comp *c0, double means[6]) {
     double p_im = x[0], p_em = x[1], om = x[2], u = x[3];
     const double u_prev = x[4];
-    const double nd = pmax((double)air_min_substeps, ceil(dt_s / air_h_max_s - 1e-9));
+    const double nd = pmax((double)air_min_substeps, ceil(dt_s / air_h_max_s - 1e-9) /* exact everywhere */);
     const long n = (long)nd;
     const double h = dt_s / nd;
-    const double a_u = 1.0 - exp(-h / air_tau_vgt_s);
+    const double a_u = 1.0 - vm_exp(-h / air_tau_vgt_s);
     const double k_vol = n_rpm * geo_v_d_m3 / (120.0 * R_A);
     double s_pim = 0.0, s_pem = 0.0, s_wei = 0.0, s_wc = 0.0, s_wt = 0.0, s_tem = 0.0, t = 0.0;
     const double j = air_j_t_kgm2, p_rel = air_p_relief_kPa * 1e3, k_rel = air_k_relief_kg_s_Pa;
@@ -258,14 +263,16 @@ typedef struct {
 static double volume_scalar(double theta_deg) {
     const double th = theta_deg * (M_PI / 180.0); /* math.radians */
     const double rr = geo_conrod_ratio;
-    return grid_v_c + 0.5 * geo_v_d_cyl_m3 * (rr + 1.0 - cos(th) - sqrt(rr * rr - pow(sin(th), 2.0)));
+    double s, c;
+    vm_sincos(th, &s, &c);
+    return grid_v_c + 0.5 * geo_v_d_cyl_m3 * (rr + 1.0 - c - sqrt(rr * rr - s * s));
 }
 
 static double ignition_delay_deg(double p_bar, double t_K, double s_p, double cetane) {
     const double e_a = 618840.0 / (cetane + 25.0);
     const double p = pmax(p_bar, 14.0);
     const double t = pmin(pmax(t_K, 500.0), 1500.0);
-    return (0.36 + 0.22 * s_p) * exp(e_a * (1.0 / (R_U * t) - 1.0 / 17190.0) + pow(21.2 / (p - 12.4), 0.63));
+    return (0.36 + 0.22 * s_p) * vm_exp(e_a * (1.0 / (R_U * t) - 1.0 / 17190.0) + vm_pow(21.2 / (p - 12.4), 0.63));
 }
 
 /* The Wiebe terms 1 - exp(-6.9 zc^m1) of zc = z / dtheta, as numpy evaluates them elementwise
@@ -303,22 +310,22 @@ static Cycle combustion_cycle(double fuel_mg, double soi_deg, double speed_rpm, 
     const double n_c = cmb_n_poly;
     const double v_soi = volume_scalar(soi_deg);
     const double ratio = grid_v_ivc / v_soi;
-    const double p_soi_bar = p_ivc * pow(ratio, n_c) * 1e-5;
-    const double t_soi = t_ivc * pow(ratio, n_c - 1.0);
+    const double p_soi_bar = p_ivc * vm_pow(ratio, n_c) * 1e-5;
+    const double t_soi = t_ivc * vm_pow(ratio, n_c - 1.0);
     const double tau_deg = ignition_delay_deg(p_soi_bar, t_soi, s_p, cmb_cetane);
     double soc = soi_deg + tau_deg;
     soc = pmin(pmax(soc, grid_theta0 + 1.0), grid_theta_end - 1.0);
     const double tau_ms = tau_deg / deg_per_s * 1e3;
     /* premixed fraction and Wiebe durations */
     const double phi = 1.0 / lam;
-    double beta = 1.0 - 0.926 * pow(phi, 0.37) / pow(pmax(tau_ms, 0.05), 0.26);
+    double beta = 1.0 - 0.926 * vm_pow(phi, 0.37) / vm_pow(pmax(tau_ms, 0.05), 0.26);
     beta = pmin(pmax(beta, cmb_beta_min), cmb_beta_max);
     const double inj_deg = fuel_mg / cmb_inj_rate_mg_ms * deg_per_s * 1e-3;
     const double dth_d = cmb_dtheta_d0_deg + cmb_k_d_inj * inj_deg;
     const double dth_p = cmb_dtheta_p_deg;
     const double cp_ = 1.0 / dth_p, cd_ = 1.0 / dth_d, mp1 = cmb_m_p + 1.0, md1 = cmb_m_d + 1.0;
     const int p_cube = mp1 == 3.0, d_cube = md1 == 3.0;
-    const double cut_p = pow(WIEBE_ARG_MAX / 6.9, 1.0 / mp1), cut_d = pow(WIEBE_ARG_MAX / 6.9, 1.0 / md1);
+    const double cut_p = vm_pow(WIEBE_ARG_MAX / 6.9, 1.0 / mp1), cut_d = vm_pow(WIEBE_ARG_MAX / 6.9, 1.0 / md1);
     /* z > 0 from i_s on; both terms exactly 1 from i_full on (z beyond both cuts) */
     const double z_full = pmax(cut_p / cp_, cut_d / cd_);
     double xb[GRID_N], z[GRID_N], ap[GRID_N], ad[GRID_N], tmp[GRID_N];
@@ -364,8 +371,8 @@ static Cycle combustion_cycle(double fuel_mg, double soi_deg, double speed_rpm, 
     }
     /* efficiency */
     const double gamma_l = cmb_gamma0 - cmb_gamma_lam / lam;
-    const double eta_otto = 1.0 - pow(grid_r_c, 1.0 - gamma_l);
-    const double e_c = 0.99 * (1.0 - exp(-pow(lam / cmb_lam_comb, 3.0)));
+    const double eta_otto = 1.0 - vm_pow(grid_r_c, 1.0 - gamma_l);
+    const double e_c = 0.99 * (1.0 - vm_exp(-cube(lam / cmb_lam_comb)));
     const double d = fabs(ca50 - cmb_ca50_opt_deg), w = cmb_ca50_quad_halfwidth_deg;
     const double q = d <= w ? d * d : w * (2.0 * d - w);
     const double f_phase = pmax(cmb_f_phase_min, 1.0 - cmb_k_phase * q);
@@ -374,9 +381,9 @@ static Cycle combustion_cycle(double fuel_mg, double soi_deg, double speed_rpm, 
     r.imep_g = w_ig / geo_v_d_cyl_m3 * 1e-5;
     /* pressure trace (single zone, closed form) */
     const double g = grid_gamma;
-    const double p0 = p_ivc * pow(grid_v_ivc / grid_v0, n_c);
+    const double p0 = p_ivc * vm_pow(grid_v_ivc / grid_v0, n_c);
     const double q_eff = q_fuel * e_c * (1.0 - cmb_f_ht_ptrace);
-    const double scale = (g - 1.0) * q_eff, base = p0 * pow(grid_v0, g);
+    const double scale = (g - 1.0) * q_eff, base = p0 * vm_pow(grid_v0, g);
     double dxb[GRID_N], p[GRID_N], pvg = 0.0, p_max = -HUGE_VAL;
     /* before SOC xb = 0 and after i_full xb is constant: dxb = 0 there and the running sum stays */
     const int i_end = i_full < GRID_N ? i_full + 1 : GRID_N;
@@ -398,16 +405,16 @@ static Cycle combustion_cycle(double fuel_mg, double soi_deg, double speed_rpm, 
     if (m_f > 1e-9) {
         const int i0 = (int)pmax((double)((int)(soc - grid_theta0) - 1), 0.0);
         const int i_last = i_full < GRID_N - 1 ? i_full : GRID_N - 1;
-        const double ku = (n_c - 1.0) / n_c, ln_pivc = log(p_ivc);
+        const double ku = (n_c - 1.0) / n_c, ln_pivc = vm_log(p_ivc);
         const double x_n2 = 0.79 * (1.0 - nox_x_o2_b);
         const double k_rate = 6e16 * sqrt(nox_x_o2_b) * x_n2;
         const double m_tot = m_air + m_f;
         const double inv_mr = 1.0 / (m_tot * R_AIR);
-        const double ln_k_ru = log(k_rate) - 0.5 * log(R_U * 1e6);
+        const double ln_k_ru = vm_log(k_rate) - 0.5 * vm_log(R_U * 1e6);
         const double k_cool = (g - 1.0) / g * deg_per_s / GRID_STEP_DEG;
-        const double k_mix = nox_c_mix_1_s * (speed_rpm / 1500.0) * pow(lam, nox_a_mix_lam);
+        const double k_mix = nox_c_mix_1_s * (speed_rpm / 1500.0) * vm_pow(lam, nox_a_mix_lam);
         const double inv_eq = 1.0 / nox_x_no_eq;
-        const double base_dp = p0 * pow(grid_v0, g);
+        const double base_dp = p0 * vm_pow(grid_v0, g);
         double lnp[GRID_N], arg[GRID_N], ex[GRID_N], t_b[GRID_N], x_sum = 0.0; /* t_b: 1 / T_b */
         const int i_lnp = i_last + 1 < GRID_N ? i_last + 1 : GRID_N - 1;
         const int n = i_last - i0 + 1;
@@ -501,7 +508,7 @@ static const char *evaluate(Engine *e, double fuel, double soi, double vgt, doub
             for (int k = 0; k + 1 < nox_delay_sensor_cycles; k++) e->nox_delay[k] = e->nox_delay[k + 1];
             e->nox_delay[nox_delay_sensor_cycles - 1] = cy.nox;
         }
-        const double a = exp(-dt / nox_tau_sensor_s);
+        const double a = vm_exp(-dt / nox_tau_sensor_s);
         e->nox_lag = a * e->nox_lag + (1.0 - a) * x_in;
     }
     double torque_meas = torque_true, p_man_meas = e->x[0] * 1e-3, nox_meas = e->nox_lag;
@@ -543,8 +550,8 @@ static void reset_core(Engine *e, double p_amb_kPa, double t_amb_K, int noise_on
     e->p_amb = p_amb_kPa * 1e3;
     e->t_amb = t_amb_K;
     e->rho_amb = e->p_amb / (R_A * e->t_amb);
-    e->k_phi = 4.0 / 3.0 * M_PI * pow(air_r_c_m, 3.0) * e->p_amb / (R_A * e->t_amb);
-    e->k_psi = 2.0 * CP_A * e->t_amb / pow(air_r_c_m, 2.0);
+    e->k_phi = 4.0 / 3.0 * M_PI * cube(air_r_c_m) * e->p_amb / (R_A * e->t_amb);
+    e->k_psi = 2.0 * CP_A * e->t_amb / (air_r_c_m * air_r_c_m);
     e->noise_on = noise_on;
     seed_rng(e->rng, seed);
     const double u0 = ini_vgt_pos_pct_open / 100.0;

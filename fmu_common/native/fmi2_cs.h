@@ -17,7 +17,7 @@
  *  - FMU state = every variable value + the model data + the mode, copied (and serialised as
  *    bytes with a magic tag and the FMU's GUID checked on the way back).
  *
- * Portable C99 (libc and libm; on Windows QueryPerformanceCounter for the timer).
+ * Portable C99 (libc; on Windows QueryPerformanceCounter for the timer).
  */
 #ifndef IMPC_FMI2_CS_H
 #define IMPC_FMI2_CS_H

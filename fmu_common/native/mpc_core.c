@@ -10,6 +10,7 @@
 #include <string.h>
 
 #include "fmi2_cs.h"
+#include "vec_math.h"
 
 #define INF 1e30 /* daqp's infinity (problem.INF) */
 #define KKT_TOL 3e-5
@@ -157,7 +158,7 @@ static void kernel_eval(const Mpc *m, const double u[3], int grad, Eval *ev) {
     ev->ps[1] = ps[1];
     for (int j = 0; j < M; j++) {
         const double *e = K->e + 4 * j;
-        ev->k[j] = exp(e[0] * ps[0] + e[1] * ps[1] + e[2] * s + e[3]);
+        ev->k[j] = vm_exp(e[0] * ps[0] + e[1] * ps[1] + e[2] * s + e[3]);
     }
     /* each output summed over j = 0..M-1 in order (as before: the loops interchanged so that the 63 sums
      * run side by side, which the compiler vectorises; every sum's order is unchanged) */
@@ -261,7 +262,7 @@ static void speed_factors(Mpc *m, double n) {
     }
     for (int j = 0; j < K->m; j++) {
         const double d = K->c_exo[j] - ps;
-        m->f[j] = exp(-(d * d) / (2.0 * K->sigma));
+        m->f[j] = vm_exp(-(d * d) / (2.0 * K->sigma));
     }
 }
 

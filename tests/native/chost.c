@@ -11,6 +11,12 @@
  * any failure exits 1-4. With the environment variable CHOST_NO_FREE=1 it exits right after
  * the last step, without fmi2Terminate / fmi2FreeInstance / unloading the library.
  *
+ * An output argument iVR is an Integer (fmi2GetInteger). CHOST_TRACE=1 prints the listed outputs
+ * after every step (one line per step: "step vr=value ..."), not only at the end, and the status of
+ * each fmi2DoStep. CHOST_X87_PC=53 or 64 sets the x87 FPU's precision control to 53 or 64 bits
+ * after loading the library and before instantiating (x86 with GCC: the floating-point state a
+ * host may leave; the FMU's results must not depend on it).
+ *
  * Portable C99: cc -std=c99 -o chost chost.c -ldl, or
  * x86_64-w64-mingw32-gcc -std=c99 -D__USE_MINGW_ANSI_STDIO=1 -o chost.exe chost.c
  */
@@ -33,6 +39,8 @@ static const char *lib_error(void) { return dlerror(); }
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+
+#include "x87_pc.h"
 
 typedef void *Comp;
 typedef void (*Logger)(void *, const char *, int, const char *, const char *, ...);
@@ -60,7 +68,27 @@ typedef int (*CompFn)(Comp);
 typedef int (*StepFn)(Comp, double, double, int);
 typedef int (*GetRealFn)(Comp, const unsigned *, size_t, double *);
 typedef int (*SetRealFn)(Comp, const unsigned *, size_t, const double *);
+typedef int (*GetIntFn)(Comp, const unsigned *, size_t, int *);
 typedef void (*FreeFn)(Comp);
+
+/* print the output arguments (those without '='): "vr=value" (reals, %.17g) or "ivr=value" */
+static int print_outputs(Comp c, GetRealFn get_real, GetIntFn get_int, int argc, char **argv, char sep) {
+    for (int i = 6; i < argc; i++) {
+        if (strchr(argv[i], '=')) continue;
+        const int is_int = argv[i][0] == 'i';
+        unsigned vr = (unsigned)strtoul(argv[i] + is_int, NULL, 10);
+        if (is_int) {
+            int v;
+            if (get_int(c, &vr, 1, &v) > 1) return 4;
+            printf("i%u=%d%c", vr, v, sep);
+        } else {
+            double v;
+            if (get_real(c, &vr, 1, &v) > 1) return 4;
+            printf("%u=%.17g%c", vr, v, sep);
+        }
+    }
+    return 0;
+}
 
 #define SYM(var, type, name)                                                                                 \
     type var = (type)lib_sym(lib, name);                                                                       \
@@ -86,8 +114,13 @@ int main(int argc, char **argv) {
     SYM(step, StepFn, "fmi2DoStep")
     SYM(get_real, GetRealFn, "fmi2GetReal")
     SYM(set_real, SetRealFn, "fmi2SetReal")
+    SYM(get_int, GetIntFn, "fmi2GetInteger")
     SYM(term, CompFn, "fmi2Terminate")
     SYM(free_inst, FreeFn, "fmi2FreeInstance")
+    const char *pc = getenv("CHOST_X87_PC");
+    if (pc && pc[0]) set_x87_precision(atoi(pc));
+    const char *tr = getenv("CHOST_TRACE");
+    const int trace = tr && tr[0] == '1';
     Callbacks cb = {logger, calloc, free, NULL, NULL};
     Comp c = inst("chost", 1, argv[3], argv[2], &cb, 0, 1);
     if (!c) {
@@ -112,18 +145,18 @@ int main(int argc, char **argv) {
         return 4;
     }
     for (int k = 0; k < n; k++) {
-        if (step(c, k * h, h, 1) > 1) {
+        const int st = step(c, k * h, h, 1);
+        if (st > 1) {
             fprintf(stderr, "fmi2DoStep failed at step %d\n", k);
             return 4;
         }
+        if (trace) {
+            printf("%d status=%d ", k, st);
+            if (print_outputs(c, get_real, get_int, argc, argv, ' ')) return 4;
+            printf("\n");
+        }
     }
-    for (int i = 6; i < argc; i++) {
-        if (strchr(argv[i], '=')) continue;
-        unsigned vr = (unsigned)strtoul(argv[i], NULL, 10);
-        double v;
-        if (get_real(c, &vr, 1, &v) > 1) return 4;
-        printf("%u=%.17g\n", vr, v);
-    }
+    if (!trace && print_outputs(c, get_real, get_int, argc, argv, '\n')) return 4;
     fflush(stdout);
     const char *nofree = getenv("CHOST_NO_FREE");
     if (nofree && nofree[0] == '1') return 0;
