@@ -226,3 +226,39 @@ def test_one_ulp_of_a_measurement_moves_the_move_by_no_more_than_rounding(model)
             worst = max(worst, float((np.abs(cmd.u - base.u) / np.maximum(np.abs(base.u), 1.0)).max()))
             flips += cmd.diagnostics["solver_status"] != base.diagnostics["solver_status"]
     assert worst <= 1e-9 and flips == 0, (worst, flips)
+
+
+class _Recording(LpvMpc):
+    """LpvMpc that records the true cost of every iterate it evaluates (each linearisation's merit)."""
+
+    def __init__(self, *a, **k) -> None:
+        super().__init__(*a, **k)
+        self.merits: list[float] = []
+        lin = self._sqp.linearise
+
+        def linearise(*args, **kw):
+            out = lin(*args, **kw)
+            self.merits.append(out[7])
+            return out
+
+        self._sqp.linearise = linearise
+
+
+def test_the_applied_move_is_the_cheapest_evaluated_iterate(model):
+    """On 400 fresh random problems (those of the probe: every NOx limit, bias and previous move), the
+    applied move's true cost is never above an iterate the same cycle evaluated, in any of its runs
+    by more than the merit test's and the second start's tolerances (issue 27: after four rejected steps
+    a run took costlier steps and let them replace its best point, and a screened second start's
+    evaluated start was dropped; before the fix this found 8 of the 400 moves above an iterate of their
+    cycle, up to 25 % above it, one of them with status 0)."""
+    cfg0 = MpcConfig()
+    above = []
+    for x, up, ref, d, nox_max in random_problems(400, 7, cfg0):
+        cfg = dataclasses.replace(cfg0, nox_max_ppm=float(nox_max))
+        ctrl = _Recording(model, cfg)
+        ctrl.u_prev, ctrl.d = np.array(up, dtype=float), np.array(d, dtype=float)
+        cmd = ctrl.step(Measurement(float(ref), float(x[0]), float(x[1]), float(x[2]), 1500.0))
+        j, low = cmd.diagnostics["cost"], min(ctrl.merits)
+        if j > low + 1e-9 * (1.0 + abs(low)):  # the tolerances of the merit test and of the second start
+            above.append(((j - low) / abs(low), int(cmd.diagnostics["solver_status"])))
+    assert not above, above

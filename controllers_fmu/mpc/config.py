@@ -17,7 +17,7 @@ _BOX = [CONSTRAINTS[k] for k in ("fuel_mg", "soi_deg_atdc", "vgt_pct_open")]
 
 #: Solver status codes written to ``Command.diagnostics["solver_status"]``.
 STATUS_OK = 0  #: verified first-order optimum of the NLP (KKT residual below ``KKT_TOL``); that move is applied
-STATUS_MAX_ITER = 1  #: QP cap reached before the optimum was verified; best evaluated iterate applied
+STATUS_MAX_ITER = 1  #: optimum not verified (QP cap, or verified only at a costlier point); cheapest iterate applied
 STATUS_PARTIAL = 2  #: a later QP of the iteration failed; best evaluated iterate of this cycle applied
 STATUS_HOLD = 3  #: no usable solution this cycle (solver raised/failed/garbage); previous move held, clipped
 STATUS_MODEL_FAIL = 4  #: model evaluation failed or was non-finite; previous move held, clipped
@@ -42,9 +42,10 @@ STATUS_DOC: dict[int, str] = {
     "gradient of the Lagrangian on the box and the slack bound, times the spans, plus the NOx-row "
     "complementarity; multipliers of the last QP) is <= KKT_TOL (1 + |J|); where the move ends on a box "
     "bound or with a NOx limit or the slack active, the cheaper of two starts",
-    STATUS_MAX_ITER: "QP cap (max_iterations) reached before the optimum was verified: the evaluated iterate "
+    STATUS_MAX_ITER: "not verified: the QP cap (max_iterations) reached first, or the optimum verified at a point "
+    "costlier than an earlier iterate, or a screened second start ended at its start: the evaluated iterate "
     "with the lowest true cost applied (in the box, finite)",
-    STATUS_PARTIAL: "QP or model failure after the first QP: the best evaluated iterate of this cycle applied",
+    STATUS_PARTIAL: "QP or model failure after the first QP: the cheapest evaluated iterate of this cycle applied",
     STATUS_HOLD: "solver failure on the first QP: previous move (last feasible plan) held, clipped to the box",
     STATUS_MODEL_FAIL: "model evaluation failed or non-finite: previous move held, clipped to the box",
     STATUS_FIXED_POINT: "frozen scheduling: its fixed point reached (the QP for p(u) returns u; not an NLP "

@@ -140,7 +140,7 @@ class _Loop:
     """Bookkeeping of one run's iteration."""
 
     __slots__ = ("best_pt", "best_merit", "best_s", "best_plan", "n_back", "soc_done", "base", "lam_rows",
-                 "fixed")
+                 "fixed", "at_best")
 
     def __init__(self) -> None:
         self.best_pt: list[float] | None = None  #: best accepted iterate (lowest true cost)
@@ -152,6 +152,9 @@ class _Loop:
         self.base: tuple[Any, ...] | None = None  #: QP data of the last solved QP (for the correction)
         self.lam_rows: list[float] | None = None  #: NOx-row multipliers of the last QP
         self.fixed = False  #: frozen scheduling: the last QP returned its own expansion point
+        #: the current iterate is the best point (False after a costlier step taken once the rejections
+        #: are spent: the SQP goes on from it, the best point stays the cheapest evaluated iterate)
+        self.at_best = True
 
 
 class LpvMpc:
@@ -360,7 +363,7 @@ class LpvMpc:
         for start in self._second_starts(run):
             run2 = self._run(x0l, tref, upl, start, False, tm, screen)
             iters += run2.iters
-            if run2.z is not None and run2.status <= STATUS_MAX_ITER and \
+            if run2.z is not None and run2.status <= STATUS_PARTIAL and \
                     run2.cost < run.cost - 1e-9 * (1.0 + abs(run.cost)):
                 run = run2
         return run, iters
@@ -476,14 +479,16 @@ class LpvMpc:
                     continue
             else:  # frozen scheduling and the linear MPC: every iterate is taken
                 lp.best_pt, lp.best_merit, lp.best_s = ujl, mj, sj
-            lp.best_plan = (vl, gl, x0l, ujl, dl, [0.0, 0.0, 0.0])
+            if lp.at_best:
+                lp.best_plan = (vl, gl, x0l, ujl, dl, [0.0, 0.0, 0.0])
             if method == "frozen":
                 if lp.fixed:
                     status = STATUS_FIXED_POINT
                     break
             else:
                 if self._kkt_residual(ujl, sj, h, f3, rows, xs, lp.lam_rows) <= tol * (1.0 + abs(mj)):
-                    status = STATUS_OK
+                    # verified here; where an earlier iterate was cheaper, that one is applied, unverified
+                    status = STATUS_OK if lp.at_best else STATUS_MAX_ITER
                     break
             if run.iters >= cap:
                 break
@@ -509,8 +514,9 @@ class LpvMpc:
                 # them means the QP model there descends into the first run's basin; the run ends
                 if all(not a or (z[k] >= self._hi_act[k] if a > 0 else z[k] <= self._lo_act[k])
                        for k, a in enumerate(screen)):
-                    run.status = STATUS_HOLD
-                    return run
+                    # its start was evaluated: a candidate like any iterate (unverified: status 1)
+                    status = STATUS_MAX_ITER
+                    break
                 screen = None
             if method == "frozen":
                 tl = self._tol_sched_l
@@ -598,9 +604,11 @@ class LpvMpc:
         """Globalisation of the SQP: xs is the exact rollout at u_j, so its merit (the true cost) is
         free here. A step that raised it gets one second-order correction (the QP at the last accepted
         point re-solved with its NOx rows shifted by the linearisation error seen at the trial point),
-        then is halved back towards the best point (at most 4 times a run). Returns the next trial
-        point, or None when u_j is accepted (then it becomes the best point)."""
-        if lp.best_pt is not None and mj > lp.best_merit + 1e-10 * (1.0 + abs(lp.best_merit)) and lp.n_back < 4:
+        then is halved back towards the best point (at most 4 times a run; after that the step is
+        taken, but the best point stays the cheapest iterate evaluated). Returns the next trial
+        point, or None when u_j is accepted (then it becomes the best point unless it is costlier)."""
+        worse = lp.best_pt is not None and mj > lp.best_merit + 1e-10 * (1.0 + abs(lp.best_merit))
+        if worse and lp.n_back < 4:
             lp.n_back += 1
             u_soc = None
             if not lp.soc_done and lp.base is not None:
@@ -615,8 +623,10 @@ class LpvMpc:
                 u_soc = [b + 0.5 * (u - b) for b, u in zip(lp.best_pt, ujl, strict=True)]
             tm[1] += time.perf_counter_ns() - tb
             return u_soc
-        lp.best_pt, lp.best_merit, lp.best_s = ujl, mj, sj
         lp.soc_done = False
+        lp.at_best = not worse
+        if not worse:  # a costlier step, taken once the rejections are spent, never replaces the best point
+            lp.best_pt, lp.best_merit, lp.best_s = ujl, mj, sj
         return None
 
     def _newton_qp(self, run: _Run, lp: _Loop, vl: list[float], gl: list[float], hs: Any, xs: list[list[float]],

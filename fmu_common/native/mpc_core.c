@@ -456,6 +456,7 @@ typedef struct {
 
 typedef struct {
     int has_best, n_back, soc_done, has_base, has_lam, fixed;
+    int at_best; /* the current iterate is the best point (see _Loop.at_best) */
     double best_pt[3], best_merit, best_s;
     /* the last solved QP (for the second-order correction) */
     double bh[9], bf3[3], balo[4 * NMAX], bahi[4 * NMAX], ban[NMAX];
@@ -514,9 +515,11 @@ static int second_order_correction(Mpc *m, const Loop *lp, const Lin *Lt, const 
     return 0;
 }
 
-/* LpvMpc._reject_step: 1 when the step is rejected (u_next set), 0 when u_j is accepted */
+/* LpvMpc._reject_step: 1 when the step is rejected (u_next set), 0 when u_j is accepted (it becomes the best
+ * point unless it is costlier: a step taken once the rejections are spent) */
 static int reject_step(Mpc *m, Loop *lp, Run *run, const double uj[3], const Lin *L, double u_next[3]) {
-    if (lp->has_best && L->merit > lp->best_merit + 1e-10 * (1.0 + fabs(lp->best_merit)) && lp->n_back < 4) {
+    const int worse = lp->has_best && L->merit > lp->best_merit + 1e-10 * (1.0 + fabs(lp->best_merit));
+    if (worse && lp->n_back < 4) {
         lp->n_back++;
         int ok = -1;
         if (!lp->soc_done && lp->has_base) {
@@ -528,10 +531,13 @@ static int reject_step(Mpc *m, Loop *lp, Run *run, const double uj[3], const Lin
             for (int k = 0; k < 3; k++) u_next[k] = lp->best_pt[k] + 0.5 * (uj[k] - lp->best_pt[k]);
         return 1;
     }
-    memcpy(lp->best_pt, uj, sizeof lp->best_pt);
-    lp->best_merit = L->merit;
-    lp->best_s = L->slack;
     lp->soc_done = 0;
+    lp->at_best = !worse;
+    if (!worse) {
+        memcpy(lp->best_pt, uj, sizeof lp->best_pt);
+        lp->best_merit = L->merit;
+        lp->best_s = L->slack;
+    }
     return 0;
 }
 
@@ -654,6 +660,7 @@ static void run_sqp(Mpc *m, Work *w, const double x0[3], double tref, const doub
     run->status = MPC_OK;
     run->cost = NAN;
     lp->has_best = lp->n_back = lp->soc_done = lp->has_base = lp->has_lam = lp->fixed = 0;
+    lp->at_best = 1;
     lp->best_merit = INFINITY;
     lp->best_s = 0.0;
     int status = MPC_MAX_ITER;
@@ -695,7 +702,7 @@ static void run_sqp(Mpc *m, Work *w, const double x0[3], double tref, const doub
                 break;
             }
         } else if (kkt_residual(m, uj, L->slack, L, lp) <= KKT_TOL * (1.0 + fabs(L->merit))) {
-            status = MPC_OK;
+            status = lp->at_best ? MPC_OK : MPC_MAX_ITER; /* a cheaper earlier iterate is applied, unverified */
             break;
         }
         if (run->iters >= m->cap) break;
@@ -725,9 +732,9 @@ static void run_sqp(Mpc *m, Work *w, const double x0[3], double tref, const doub
                 const int a = screen[k];
                 if (a && !(a > 0 ? z[k] >= m->hi_act[k] : z[k] <= m->lo_act[k])) all = 0;
             }
-            if (all) {
-                run->status = MPC_HOLD;
-                return;
+            if (all) { /* its start was evaluated: a candidate like any iterate (unverified) */
+                status = MPC_MAX_ITER;
+                break;
             }
             screen = NULL;
         }
@@ -784,7 +791,7 @@ static int globalise(Mpc *m, Work *w, Run *run, const double x0[3], double tref,
         Run run2;
         run_sqp(m, w, x0, tref, up, starts[s], 0, scr, &run2);
         iters += run2.iters;
-        if (run2.has_z && run2.status <= MPC_MAX_ITER && run2.cost < run->cost - 1e-9 * (1.0 + fabs(run->cost)))
+        if (run2.has_z && run2.status <= MPC_PARTIAL && run2.cost < run->cost - 1e-9 * (1.0 + fabs(run->cost)))
             *run = run2;
     }
     return iters;
