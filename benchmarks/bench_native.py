@@ -64,7 +64,7 @@ HARNESS = r"""
 #include <stdio.h>
 #include <stdlib.h>
 #include <time.h>
-#include "fmi2_cs.h"
+#include "fmu_model.h"
 #include "fmu_vars.h"
 static double ns(void) { struct timespec t; clock_gettime(CLOCK_MONOTONIC, &t); return t.tv_sec * 1e9 + t.tv_nsec; }
 int main(int argc, char **argv) {

@@ -284,7 +284,9 @@ def build_fmu(spec: FmuSpec, dest: Path = DEFAULT_DEST, force: bool = False,
 
 #: FMUs written in C by us (``cosim/build_native.py``), built when a C compiler exists
 NATIVE: tuple[str, ...] = tuple(NATIVE_SPECS)
-ALL_FMUS: tuple[str, ...] = (*SPECS, *NATIVE)
+#: their FMI 3.0 twins: the same model behind the layer's FMI 3.0 face, in ``<name>_fmi3.fmu``
+NATIVE_FMI3: tuple[str, ...] = tuple(f"{n}_fmi3" for n in NATIVE_SPECS)
+ALL_FMUS: tuple[str, ...] = (*SPECS, *NATIVE, *NATIVE_FMI3)
 
 
 def twin(name: str, artifact_dir: Path | None = None) -> Twin:
@@ -299,9 +301,10 @@ def twin(name: str, artifact_dir: Path | None = None) -> Twin:
 def build_any(name: str, dest: Path = DEFAULT_DEST, force: bool = False,
               artifact_dir: Path | None = None) -> Path | None:
     """Build one FMU of :data:`ALL_FMUS` (None: a native FMU without a C compiler)."""
-    if name in NATIVE_SPECS:
-        spec = NATIVE_SPECS[name]
-        return build_native_fmu(spec, twin(spec.twin, artifact_dir), dest, force)
+    base, fmi3 = (name[:-5], True) if name in NATIVE_FMI3 else (name, False)
+    if base in NATIVE_SPECS:
+        spec = NATIVE_SPECS[base]
+        return build_native_fmu(spec, twin(spec.twin, artifact_dir), dest, force, 3 if fmi3 else 2)
     return build_fmu(SPECS[name], dest, force, artifact_dir)
 
 

@@ -114,9 +114,8 @@ def test_native_fmu_validates_and_carries_its_sources(native_fmu, project_fmus):
     r = subprocess.run([sys.executable, "-m", "fmpy", "validate", str(native_fmu)], capture_output=True, text=True)
     assert "No problems found" in r.stdout + r.stderr, r.stdout + r.stderr
     names = zipfile.ZipFile(native_fmu).namelist()
-    for s in ("imitation_model.c", "fmi2_cs.c", "fmi2_cs.h", "imitation_net.c", "imitation_net.h", "fmu_vars.h",
-              "fmi2_abi.h",
-              "buildDescription.xml"):
+    for s in ("imitation_model.c", "fmi2_cs.c", "fmu_layer.c", "fmu_model.h", "imitation_net.c", "imitation_net.h",
+              "fmu_vars.h", "fmi2_abi.h", "buildDescription.xml"):
         assert f"sources/{s}" in names
     md, ref = read_model_description(str(native_fmu)), read_model_description(str(project_fmus["ImitationMPC"]))
     sig = [(v.name, v.valueReference, v.causality, v.variability, v.type, v.start, v.description)

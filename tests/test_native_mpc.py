@@ -333,7 +333,7 @@ def test_fmu_state_restores_the_controller(fmus):
 _ARENA_HARNESS = r"""
 #include <stdio.h>
 #include <stdlib.h>
-#include "fmi2_cs.h"
+#include "fmu_model.h"
 #include "fmu_vars.h"
 #include "mpc_core.h"
 int main(void) {

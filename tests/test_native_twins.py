@@ -94,7 +94,8 @@ def test_native_variables_are_the_twins(natives, project_fmus):
                            text=True)
         assert "No problems found" in r.stdout + r.stderr, r.stdout + r.stderr
         names = zipfile.ZipFile(natives[name]).namelist()
-        for s in ("fmi2_cs.c", "fmi2_cs.h", "fmi2_abi.h", "fmu_vars.h", "buildDescription.xml"):
+        for s in ("fmi2_cs.c", "fmu_layer.c", "fmu_layer.h", "fmu_model.h", "fmi2_abi.h", "fmu_vars.h",
+                  "buildDescription.xml"):
             assert f"sources/{s}" in names
     src = zipfile.ZipFile(natives["EnginePlantNative"]).read("sources/engine_params.h").decode()
     assert "SHA-256" in src and "static const double air_v_im_m3" in src

@@ -15,7 +15,7 @@
 #include <math.h>
 
 #include "benchmark_maps.h"
-#include "fmi2_cs.h"
+#include "fmu_model.h"
 #include "fmu_vars.h"
 
 typedef struct {

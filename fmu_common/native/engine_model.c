@@ -34,7 +34,7 @@
 
 #include "engine_params.h"
 #include "vec_math.h"
-#include "fmi2_cs.h"
+#include "fmu_model.h"
 #include "fmu_vars.h"
 
 #ifndef M_PI

@@ -7,7 +7,7 @@
  */
 #include <math.h>
 
-#include "fmi2_cs.h"
+#include "fmu_model.h"
 #include "fmu_vars.h"
 #include "imitation_net.h"
 

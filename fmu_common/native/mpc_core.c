@@ -9,7 +9,7 @@
 #include <stdio.h>
 #include <string.h>
 
-#include "fmi2_cs.h"
+#include "fmu_model.h"
 #include "vec_math.h"
 
 #define INF 1e30 /* daqp's infinity (problem.INF) */

@@ -12,7 +12,7 @@
 #include <math.h>
 #include <string.h>
 
-#include "fmi2_cs.h"
+#include "fmu_model.h"
 #include "fmu_vars.h"
 #include "mpc_core.h"
 #include "mpc_data.h"

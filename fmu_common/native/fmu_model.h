@@ -1,11 +1,14 @@
 /*
- * fmi2_cs.h - the FMI 2.0 co-simulation layer shared by every native FMU of this project.
+ * fmu_model.h - what a native FMU's model provides to the FMI layer shared by every native FMU of
+ * this project, and what the layer offers it.
  *
- * fmi2_cs.c implements every fmi2 function once (instantiation, call order, value access by
+ * The layer (fmu_layer.c, with its two faces: fmi2_cs.c for FMI 2.0 and fmi3_cs.c for FMI 3.0
+ * co-simulation) implements every FMI function once (instantiation, call order, value access by
  * value reference and type, the checks on each doStep, FMU state get/set/free/serialise,
  * reset, logging); a model only fills in an FmuModel: its variable table (generated into
  * fmu_vars.h from the Python twin's declarations), the size of its own data, and four
- * functions. The layer guarantees, for every model:
+ * functions. The same model source compiles under either face. The layer guarantees, for every
+ * model and in both FMI versions (the FMI 2.0 names below; FMI 3.0's are the same with fmi3):
  *
  *  - doStep before exitInitializationMode or after fmi2Terminate, a step size that is not a
  *    finite number > 0, a current time that is not finite, or an input that is not finite:
@@ -19,8 +22,8 @@
  *
  * Portable C99 (libc; on Windows QueryPerformanceCounter for the timer).
  */
-#ifndef IMPC_FMI2_CS_H
-#define IMPC_FMI2_CS_H
+#ifndef IMPC_FMU_MODEL_H
+#define IMPC_FMU_MODEL_H
 
 #include <stddef.h>
 
@@ -43,8 +46,9 @@ typedef struct {
 /* The instance, as a model sees it: only for messages (fmu_log). */
 typedef struct FmuInstance FmuInstance;
 
-/* Send a message to the host's logger (printf-style; '%' in the result is escaped for the
- * host). fmi2OK and fmi2Warning messages go out only with logging on, errors always. */
+/* Send a message to the host's logger (printf-style; for an FMI 2.0 host '%' in the result is
+ * escaped). fmi2OK and fmi2Warning messages go out only with logging on, errors always. The
+ * status values are FMI 2.0's, which FMI 3.0's equal (OK, Warning, Discard, Error, Fatal). */
 void fmu_log(const FmuInstance *in, fmi2Status status, const char *fmt, ...);
 
 /* A monotonic clock in milliseconds (for solve-time outputs). */
