@@ -53,7 +53,8 @@ CORE = ("fmu_layer.c", "fmu_layer.h", "fmu_model.h", "vec_math.h", "fmi2_abi.h")
 #: ... and its face for each FMI version (the exported functions), with that version's types
 FACES = {2: ("fmi2_cs.c",), 3: ("fmi3_cs.c", "fmi3_abi.h")}
 #: the binaries' folders per FMI version: linux64 / x86_64-linux, win64 / x86_64-windows
-PLATFORMS = {2: {"linux": "linux64", "windows": "win64"}, 3: {"linux": "x86_64-linux", "windows": "x86_64-windows"}}
+PLATFORMS = {2: {"linux": "linux64", "windows": "win64"},
+             3: {"linux": "x86_64-linux", "windows": "x86_64-windows", "aarch64": "aarch64-linux"}}
 #: the options every build of our C takes, on every platform: no contraction of a*b + c into a fused
 #: multiply-add (GCC contracts by default outside ISO mode; aarch64 and AVX2 targets have FMA) and sqrt
 #: as the instruction (no errno path), so that the native FMUs' arithmetic, with vec_math.h's own
@@ -64,6 +65,10 @@ CFLAGS = (*PORTABLE_CFLAGS, "-fPIC", "-shared", "-fvisibility=hidden")
 #: the win64 cross-compiler, and its flags (static: the DLL needs no MinGW runtime beside it)
 MINGW = "x86_64-w64-mingw32-gcc"
 WIN_CFLAGS = (*PORTABLE_CFLAGS, "-shared", "-static")
+#: the aarch64 Linux cross-compiler (Debian: gcc-aarch64-linux-gnu), for the FMI 3.0 FMUs' aarch64-linux
+#: binary; FMI 2.0 names no platform for aarch64 (its platforms are {linux,win,darwin}{32,64}), so the
+#: FMI 2.0 FMUs get none
+AARCH64 = "aarch64-linux-gnu-gcc"
 
 
 def c_compiler() -> str | None:
@@ -346,6 +351,7 @@ def build_native_fmu(spec: NativeSpec, twin: Twin, dest: Path, force: bool = Fal
               file=sys.stderr)
         return None
     mingw = shutil.which(MINGW)
+    arm = shutil.which(AARCH64) if fmi_version == 3 else None
     by_name = {f.name: f for f in twin.files}
     missing = [d for d in spec.data if d not in by_name]
     if missing:
@@ -360,7 +366,7 @@ def build_native_fmu(spec: NativeSpec, twin: Twin, dest: Path, force: bool = Fal
         else:
             layer.append(p)
     h = hashlib.sha256(repr((spec.name, spec.twin, spec.data, spec.drop, spec.description, cc, CFLAGS,
-                             mingw, WIN_CFLAGS, fmi_version)).encode())
+                             mingw, WIN_CFLAGS, fmi_version, arm)).encode())
     for f in (*twin.inputs, *layer, *nested.values(), Path(__file__), Path(export_c.__file__)):
         h.update(f.name.encode() + (f.read_bytes() if f.exists() else b"<missing>"))
     digest = h.hexdigest()
@@ -395,6 +401,10 @@ def build_native_fmu(spec: NativeSpec, twin: Twin, dest: Path, force: bool = Fal
         _compile([cc, *CFLAGS, "-o", str(t / f"{spec.name}.so"), *srcs, "-lm"], f"{spec.name}.fmu (linux64)")
         if mingw:
             _compile([mingw, *WIN_CFLAGS, "-o", str(t / f"{spec.name}.dll"), *srcs], f"{spec.name}.fmu (win64)")
+        if arm:
+            (t / "aarch64").mkdir()
+            _compile([arm, *CFLAGS, "-o", str(t / "aarch64" / f"{spec.name}.so"), *srcs],
+                     f"{out.name} (aarch64-linux)")
         tmp_out = out.with_suffix(".tmp")
         with zipfile.ZipFile(tmp_out, "w", zipfile.ZIP_DEFLATED) as z:
             z.writestr("modelDescription.xml", _model_description(md, spec, guid, sources) if fmi_version == 2
@@ -402,6 +412,8 @@ def build_native_fmu(spec: NativeSpec, twin: Twin, dest: Path, force: bool = Fal
             z.write(t / f"{spec.name}.so", f"binaries/{plat['linux']}/{spec.name}.so")
             if mingw:
                 z.write(t / f"{spec.name}.dll", f"binaries/{plat['windows']}/{spec.name}.dll")
+            if arm:
+                z.write(t / "aarch64" / f"{spec.name}.so", f"binaries/{plat['aarch64']}/{spec.name}.so")
             for n in sorted(files):
                 z.writestr(f"sources/{n}", files[n])
             z.writestr("sources/buildDescription.xml", build_description(spec.name, sources))

@@ -200,28 +200,79 @@ def _callbacks() -> Any:
     return _CALLBACKS
 
 
+def _fmi3_logger(name: str) -> Any:
+    """An FMI 3.0 logMessage callback for the instance ``name`` (FMI 3.0 passes no instance name: one
+    callback per instance, kept alive by the instance)."""
+    def log_message(_env: Any, status: int, category: bytes, message: bytes) -> None:
+        _fmu_logger(None, name.encode(), status, category, message)
+    return log_message
+
+
+#: the FMI 3.0 types of the FMI 2.0 ones the master reads and writes
+_KINDS = {"Real": ("Real", "Float64"), "Integer": ("Integer", "Enumeration", "Int32"), "Boolean": ("Boolean",)}
+
+
+class _Fmi3Calls:
+    """An FMI 3.0 FMU's raw ctypes functions in the FMI 2.0 calling shapes the loop uses (set/get of n
+    values, doStep(c, t, h, noprior)), each returning the status."""
+
+    def __init__(self, dll: Any) -> None:
+        self._set, self._get, self._step = dll.fmi3SetFloat64, dll.fmi3GetFloat64, dll.fmi3DoStep
+        self._get_i, self._get_b = dll.fmi3GetInt32, dll.fmi3GetBoolean
+        self._flags = [ctypes.c_bool() for _ in range(3)]
+        self._last = ctypes.c_double()
+        for f in (self._set, self._get, self._step, self._get_i, self._get_b):
+            f.restype = ctypes.c_int
+
+    def set_real(self, c: Any, vr: Any, n: int, v: Any) -> int:
+        return self._set(c, vr, ctypes.c_size_t(n), v, ctypes.c_size_t(n))
+
+    def get_real(self, c: Any, vr: Any, n: int, v: Any) -> int:
+        return self._get(c, vr, ctypes.c_size_t(n), v, ctypes.c_size_t(n))
+
+    def do_step(self, c: Any, t: float, h: float, noprior: int) -> int:
+        f = self._flags
+        return self._step(c, ctypes.c_double(t), ctypes.c_double(h), ctypes.c_bool(bool(noprior)),
+                          ctypes.byref(f[0]), ctypes.byref(f[1]), ctypes.byref(f[2]), ctypes.byref(self._last))
+
+    def get_int(self, c: Any, vr: Any, n: int, v: Any) -> int:
+        return self._get_i(c, vr, ctypes.c_size_t(n), v, ctypes.c_size_t(n))
+
+    def get_bool(self, c: Any, vr: Any, n: int, v: Any) -> int:
+        return self._get_b(c, vr, ctypes.c_size_t(n), v, ctypes.c_size_t(n))
+
+
 class FmuInstance:
-    """One loaded, instantiated FMI 2.0 co-simulation FMU, driven through fmpy."""
+    """One loaded, instantiated FMI 2.0 or FMI 3.0 co-simulation FMU, driven through fmpy."""
 
     def __init__(self, name: str, fmu_path: str | Path, parameters: dict[str, Any] | None = None,
                  log_lines: int = 50) -> None:
         from fmpy import extract, read_model_description
         from fmpy.fmi2 import FMU2Slave
+        from fmpy.fmi3 import FMU3Slave
 
         self.name = name
         self.path = Path(fmu_path)
         self.md = read_model_description(str(self.path))
-        if self.md.fmiVersion != "2.0" or self.md.coSimulation is None:
-            raise ValueError(f"{self.path}: not an FMI 2.0 co-simulation FMU")
+        if self.md.fmiVersion not in ("2.0", "3.0") or self.md.coSimulation is None:
+            raise ValueError(f"{self.path}: not an FMI 2.0 or 3.0 co-simulation FMU")
+        self.fmi3 = self.md.fmiVersion == "3.0"
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.log = deque(maxlen=log_lines)
         self._dir = tempfile.mkdtemp(prefix=f"fmu_{name}_")
         extract(str(self.path), self._dir)
 
         _LOGS[name] = self.log
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._dir,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
-        self.fmu.instantiate(callbacks=_callbacks(), loggingOn=True)
+        cls = FMU3Slave if self.fmi3 else FMU2Slave
+        self.fmu = cls(guid=self.md.guid, unzipDirectory=self._dir,
+                       modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
+        if self.fmi3:
+            self._log_message = _fmi3_logger(name)
+            self.fmu.instantiate(loggingOn=True, logMessage=self._log_message)
+            self.calls: _Fmi3Calls | None = _Fmi3Calls(self.fmu.dll)
+        else:
+            self.fmu.instantiate(callbacks=_callbacks(), loggingOn=True)
+            self.calls = None
         self._alive = True
         self.parameters = dict(parameters or {})
 
@@ -232,7 +283,7 @@ class FmuInstance:
 
     def outputs(self, kind: str = "Real") -> list[str]:
         """Names of the outputs of one type ("Real", "Integer" (with "Enumeration"), "Boolean")."""
-        kinds = ("Integer", "Enumeration") if kind == "Integer" else (kind,)
+        kinds = _KINDS.get(kind, (kind,))
         return [v.name for v in self.md.modelVariables if v.causality == "output" and v.type in kinds]
 
     def set_value(self, var: str, value: Any) -> None:
@@ -240,6 +291,12 @@ class FmuInstance:
         if v is None:
             raise KeyError(f"FMU {self.name} has no variable {var!r}")
         vr = [v.valueReference]
+        f = self.fmu
+        if self.fmi3:
+            {"Float64": lambda: f.setFloat64(vr, [float(value)]), "Int32": lambda: f.setInt32(vr, [int(value)]),
+             "Boolean": lambda: f.setBoolean(vr, [bool(value)]),
+             "String": lambda: f.setString(vr, [str(value)])}[v.type]()
+            return
         {"Real": lambda: self.fmu.setReal(vr, [float(value)]),
          "Integer": lambda: self.fmu.setInteger(vr, [int(value)]),
          "Enumeration": lambda: self.fmu.setInteger(vr, [int(value)]),
@@ -247,10 +304,14 @@ class FmuInstance:
          "String": lambda: self.fmu.setString(vr, [str(value)])}[v.type]()
 
     def initialize(self, start_time: float) -> None:
-        self.fmu.setupExperiment(startTime=start_time)
+        if not self.fmi3:
+            self.fmu.setupExperiment(startTime=start_time)
         for k, val in self.parameters.items():
             self.set_value(k, val)
-        self.fmu.enterInitializationMode()
+        if self.fmi3:
+            self.fmu.enterInitializationMode(startTime=start_time)
+        else:
+            self.fmu.enterInitializationMode()
         self.fmu.exitInitializationMode()
 
     def last_log(self, n: int = 8) -> str:
@@ -392,13 +453,16 @@ def _wire(scenario: Scenario, insts: list[FmuInstance], gen: dict[str, np.ndarra
                          if src[0] == "out")
         from_gen = tuple((j, gen_lists[src[1]]) for j, (_, src) in enumerate(feeds[i.name]) if src[0] == "gen")
         disc = []
-        for kind, ctype, getter in (("Integer", fmi2Integer, i.fmu.fmi2GetInteger),
-                                    ("Boolean", fmi2Boolean, i.fmu.fmi2GetBoolean)):
+        c3 = i.calls
+        getters = (("Integer", fmi2Integer, i.fmu.fmi2GetInteger), ("Boolean", fmi2Boolean, i.fmu.fmi2GetBoolean)) \
+            if c3 is None else (("Integer", ctypes.c_int32, c3.get_int), ("Boolean", ctypes.c_bool, c3.get_bool))
+        for kind, ctype, getter in getters:
             names = i.outputs(kind)
             if names:
                 vrs = (fmi2ValueReference * len(names))(*[i.vr(v) for v in names])
                 disc.append((getter, vrs, (ctype * len(names))(), len(names), np.zeros((n, len(names)), np.int64)))
-        plans.append(_Plan(i, b, from_out, from_gen, *_raw_calls(i.fmu), np.full((n, len(outs[i.name])), np.nan),
+        calls = _raw_calls(i.fmu) if c3 is None else (c3.set_real, c3.do_step, c3.get_real)
+        plans.append(_Plan(i, b, from_out, from_gen, *calls, np.full((n, len(outs[i.name])), np.nan),
                            np.full(n, np.nan), np.ctypeslib.as_array(b.out_val), tuple(disc)))
     return plans
 
@@ -514,7 +578,7 @@ def simulate(scenario: Scenario, progress: bool = False, raise_on_error: bool = 
                                       f"its log:\n{i.last_log()}") from exc
         plans = _wire(scenario, insts, gen)
         for p in plans:  # initial outputs (before the first step) so cycle 0's readers see something defined
-            p.inst.fmu.fmi2GetReal(p.b.c, p.b.out_vr, p.b.n_out, p.b.out_val)
+            p.get_real(p.b.c, p.b.out_vr, p.b.n_out, p.b.out_val)
         bar = _progress(scenario.n_cycles, scenario.name) if progress else None
         try:
             k_done, error = _run(plans, t, h, ordering, bar)
