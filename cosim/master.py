@@ -242,6 +242,18 @@ class _Fmi3Calls:
         return self._get_b(c, vr, ctypes.c_size_t(n), v, ctypes.c_size_t(n))
 
 
+def _fmi3_slave() -> Any:
+    """fmpy's FMU3Slave with the FMI 2.0 names of the calls a host makes (setReal for setFloat64,
+    getInteger for getInt32, ...), so that code written for FMI 2.0 FMUs (the fuzzer) drives both."""
+    from fmpy.fmi3 import FMU3Slave
+
+    class Fmi3Slave(FMU3Slave):
+        setReal, getReal = FMU3Slave.setFloat64, FMU3Slave.getFloat64
+        setInteger, getInteger = FMU3Slave.setInt32, FMU3Slave.getInt32
+
+    return Fmi3Slave
+
+
 class FmuInstance:
     """One loaded, instantiated FMI 2.0 or FMI 3.0 co-simulation FMU, driven through fmpy."""
 
@@ -249,7 +261,6 @@ class FmuInstance:
                  log_lines: int = 50) -> None:
         from fmpy import extract, read_model_description
         from fmpy.fmi2 import FMU2Slave
-        from fmpy.fmi3 import FMU3Slave
 
         self.name = name
         self.path = Path(fmu_path)
@@ -263,7 +274,7 @@ class FmuInstance:
         extract(str(self.path), self._dir)
 
         _LOGS[name] = self.log
-        cls = FMU3Slave if self.fmi3 else FMU2Slave
+        cls = _fmi3_slave() if self.fmi3 else FMU2Slave
         self.fmu = cls(guid=self.md.guid, unzipDirectory=self._dir,
                        modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
         if self.fmi3:

@@ -25,7 +25,7 @@ ZERO = ("host_crashes", "hangs", "escaped_exceptions", "fatal_status", "bad_comm
 @pytest.fixture(scope="module")
 def natives(project_fmus):
     dest = next(iter(project_fmus.values())).parent
-    return {name: build_any(name, dest) for name in NAMES}
+    return {name: build_any(name, dest) for name in (*NAMES, *(f"{n}_fmi3" for n in NAMES))}
 
 
 def test_build_knows_the_native_fmus():
@@ -74,11 +74,11 @@ def test_plain_c_host_with_an_empty_environment(natives, chost, tmp_path):
         assert "python" not in deps, deps
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", [*NAMES, *(f"{n}_fmi3" for n in NAMES)])
 def test_fuzz(natives, name):
     """The reliability fuzz (NaN, inf, huge, negative and zero steps, calls out of order, state
-    round trips): no crash, no fatal status, no non-finite output, every rejection logged, the
-    state untouched by every rejected call."""
+    round trips), of each FMI 2.0 FMU and its FMI 3.0 twin: no crash, no fatal status, no non-finite
+    output, every rejection logged, the state untouched by every rejected call."""
     r = rel.fuzz_fmu(natives[name], name, n_cases=150, seed=11)
     assert r["cases_run"] == 150
     assert {k: r[k] for k in ZERO} == dict.fromkeys(ZERO, 0), json.dumps(r, indent=1)[:3000]

@@ -54,8 +54,13 @@ def bits(values: list[float]) -> tuple[bytes, ...]:
     return tuple(struct.pack("<d", float(v)) for v in values)
 
 
+def _kind(v: Any) -> str:
+    """A variable's type by its FMI 2.0 name (an FMI 3.0 FMU's Float64 is Real, its Int32 Integer)."""
+    return {"Float64": "Real", "Int32": "Integer"}.get(v.type, v.type)
+
+
 class Fuzzer:
-    """Drives one FMU through fmpy: a fuzzed instance and its clean twin."""
+    """Drives one FMU (FMI 2.0 or 3.0) through fmpy: a fuzzed instance and its clean twin."""
 
     def __init__(self, path: str, name: str) -> None:
         from fmpy import read_model_description
@@ -64,8 +69,8 @@ class Fuzzer:
         self.md = read_model_description(path)
         mv = self.md.modelVariables
         self.inputs = {v.name: v.valueReference for v in mv if v.causality == "input"}
-        self.real_out = {v.name: v.valueReference for v in mv if v.causality == "output" and v.type == "Real"}
-        self.int_out = {v.name: v.valueReference for v in mv if v.causality == "output" and v.type == "Integer"}
+        self.real_out = {v.name: v.valueReference for v in mv if v.causality == "output" and _kind(v) == "Real"}
+        self.int_out = {v.name: v.valueReference for v in mv if v.causality == "output" and _kind(v) == "Integer"}
         #: outputs compared bit for bit with the twin (wall-clock diagnostics excluded)
         self.cmp_out = [vr for n, vr in self.real_out.items() if n not in WALL_CLOCK_OUTPUTS]
         self.params = [v for v in mv if v.causality == "parameter"]
@@ -238,7 +243,7 @@ class Fuzzer:
                           "Integer": lambda: fz.fmu.setInteger([p.valueReference], [int(rng.integers(-99, 99))]),
                           "Boolean": lambda: fz.fmu.setBoolean([p.valueReference], [bool(rng.integers(2))]),
                           "String": lambda: fz.fmu.setString([p.valueReference], ["bogus"])}
-                note(*self.call(setter.get(p.type, setter["Real"])))
+                note(*self.call(setter.get(_kind(p), setter["Real"])))
         elif op == "state_roundtrip":
             st, s = self.call(fz.fmu.getFMUState)
             note(st, s)
