@@ -1,7 +1,9 @@
-"""The native FMUs: FMI 2.0 co-simulation FMUs written in C (no Python at run time).
+"""The native FMUs: FMI 2.0 and FMI 3.0 co-simulation FMUs written in C (no Python at run time).
 
-Every native FMU is one model (``fmu_common/native/<model>.c``) over the one shared FMI layer
-(``fmu_common/native/fmi2_cs.c``, contract in ``fmi2_cs.h``), plus generated C: the model's data
+Every native FMU is one model (its C beside its Python twin: ``fmus/engine/native/``,
+``controllers_fmu/{benchmark,imitation,mpc}/native/``) over the one shared FMI layer in
+``fmu_common/native/`` (the core ``fmu_layer.c`` with its face ``fmi2_cs.c`` or ``fmi3_cs.c``, the
+model contract ``fmu_model.h``), plus generated C: the model's data
 (network weights, maps, plant parameters) exported by :mod:`cosim.export_c` with the SHA-256 of
 its source in the header comment, and ``fmu_vars.h``, the variable table. A native FMU stands in
 for a Python FMU, its *twin*: the variable table and ``modelDescription.xml`` are taken from the
@@ -15,9 +17,11 @@ Assembled by ``python -m cosim build`` (``cosim.build`` calls :func:`build_nativ
 twin; this module imports nothing from ``cosim.build``):
 
 1. the twin's modelDescription -> ``fmu_vars.h``; the spec's generator -> the data sources;
-2. ``fmi2_cs.c`` + the model + the generated sources, compiled with the system C compiler into
-   ``binaries/linux64/<name>.so``; when ``x86_64-w64-mingw32-gcc`` is on PATH also into
-   ``binaries/win64/<name>.dll`` (``-static``: no DLL beside it), else a one-line note;
+2. the layer + the model + the generated sources, compiled with the system C compiler into
+   ``binaries/linux64/<name>.so`` (FMI 3.0: ``x86_64-linux``); when ``x86_64-w64-mingw32-gcc`` is on
+   PATH also into ``binaries/win64/<name>.dll`` (``x86_64-windows``; ``-static``: no DLL beside it),
+   else a one-line note; FMI 3.0 also into ``binaries/aarch64-linux/`` when
+   ``aarch64-linux-gnu-gcc`` is on PATH;
 3. every source in ``sources/`` with ``buildDescription.xml``, so any tool can compile the FMU
    for its platform (e.g. ``fmpy compile``); the data's provenance JSON (when it has one) in
    ``resources/``.
@@ -103,7 +107,7 @@ class NativeSpec:
 
     name: str  #: model name, identifier and file name
     twin: str  #: the Python FMU (a key of ``cosim.build.SPECS``) it stands in for
-    model: str  #: the model's C file in ``fmu_common/native/``
+    model: str  #: the model's C file, relative to the repository (beside its Python twin's core)
     #: the generated data sources: {file name: text} from the twin's data files by name
     generate: Callable[[dict[str, Path]], dict[str, str]]
     description: str
@@ -112,15 +116,17 @@ class NativeSpec:
     #: the JSON copied into resources/ (by name, from the twin's files) for the data's provenance
     #: (the benchmark's is its maps file itself, so tools read its command box from there), if any
     provenance: str | None = None
-    #: further C files of fmu_common/native the model is compiled with (a folder name: its files, kept in
-    #: that folder under sources/ and not compiled on their own: a vendored library a model #includes)
+    #: further C files the model is compiled with, relative to the repository (a folder: its files, kept in
+    #: a folder of that name under sources/ and not compiled on their own: a vendored library a model #includes)
     extra: tuple[str, ...] = ()
     #: the values each String variable may take ({name: choices}; see :func:`vars_header`)
     choices: tuple[tuple[str, tuple[str, ...]], ...] = ()
 
 
-#: the MPC FMUs' C: the core, the QP call, the vendored daqp (see fmu_common/native/daqp/VERSION)
-_MPC_C = ("mpc_core.c", "mpc_core.h", "mpc_qp.c", "mpc_qp.h", "daqp")
+#: the MPC FMUs' C: the core, the QP call (beside the Python MPC), the vendored daqp (its LICENSE and VERSION
+#: beside it, in controllers_fmu/mpc/native/vendor/daqp)
+_MPC_DIR = "controllers_fmu/mpc/native"
+_MPC_C = tuple(f"{_MPC_DIR}/{f}" for f in ("mpc_core.c", "mpc_core.h", "mpc_qp.c", "mpc_qp.h", "vendor/daqp"))
 #: scheduling_method of the MPC FMUs (controllers_fmu/mpc/fmu_parameters.py), the default first
 _METHODS = ("scheduling_method", ("newton", "frozen", "gauss_newton"))
 
@@ -128,27 +134,27 @@ _METHODS = ("scheduling_method", ("newton", "frozen", "gauss_newton"))
 NATIVE_SPECS: dict[str, NativeSpec] = {
     s.name: s
     for s in [
-        NativeSpec("ImitationMPCNative", "ImitationMPC", "imitation_model.c",
+        NativeSpec("ImitationMPCNative", "ImitationMPC", "controllers_fmu/imitation/native/imitation_model.c",
                    lambda f: export_c.imitation_sources(f["imitation_lstm.safetensors"]),
                    "Imitative LPV-MPC (LSTM network cloning the LPV-MPC) in C, no Python needed; "
                    "one doStep = one engine cycle",
                    data=("imitation_lstm.safetensors",), drop=("network",), provenance="imitation_lstm.json"),
-        NativeSpec("BenchmarkECUNative", "BenchmarkECU", "benchmark_model.c",
+        NativeSpec("BenchmarkECUNative", "BenchmarkECU", "controllers_fmu/benchmark/native/benchmark_model.c",
                    lambda f: export_c.benchmark_sources(f["benchmark_maps.json"]),
                    "Production-style feed-forward benchmark ECU (BM) in C, no Python needed: FQ, SOI, VGT maps "
                    "over torque demand x speed (bilinear), smoke limiter from P_man, per-cycle rate limits; "
                    "one doStep = one engine cycle",
                    data=("benchmark_maps.json",), provenance="benchmark_maps.json"),
-        NativeSpec("EnginePlantNative", "EnginePlant", "engine_model.c",
+        NativeSpec("EnginePlantNative", "EnginePlant", "fmus/engine/native/engine_model.c",
                    lambda f: export_c.engine_sources(),
                    "Cummins QSB4.5 160 diesel in C, no Python needed: mean-value air path with VGT, per-cycle "
                    "combustion and thermal NOx; one doStep = one engine cycle (120/n s)"),
-        NativeSpec("LinearMPCNative", "LinearMPC", "mpc_model.c",
+        NativeSpec("LinearMPCNative", "LinearMPC", f"{_MPC_DIR}/mpc_model.c",
                    lambda f: export_c.arx_sources(f["arx_1500rpm.npz"]),
                    "Linear MPC on the ARX model (paper Sec. 5, eq. 18) in C, no Python needed; QPs by the "
                    "vendored daqp; one doStep = one engine cycle",
                    data=("arx_1500rpm.npz",), provenance="arx_1500rpm.json", extra=_MPC_C, choices=(_METHODS,)),
-        NativeSpec("LpvMPCNative", "LpvMPC", "mpc_model.c",
+        NativeSpec("LpvMPCNative", "LpvMPC", f"{_MPC_DIR}/mpc_model.c",
                    lambda f: export_c.lpv_sources(f["svm_lpv_1500rpm.npz"], (f["svm_lpv_full_range.npz"],)),
                    "LPV-MPC on the SVM-LPV model (paper Sec. 5) in C, no Python needed: SQP with the Newton "
                    "step, QPs by the vendored daqp; one doStep = one engine cycle",
@@ -357,12 +363,12 @@ def build_native_fmu(spec: NativeSpec, twin: Twin, dest: Path, force: bool = Fal
     if missing:
         raise FileNotFoundError(f"cannot build {spec.name}.fmu: its twin {spec.twin} has no {missing}")
     face = FACES[fmi_version]
-    layer = [NATIVE_DIR / f for f in (*face, *CORE, spec.model)]
+    layer = [NATIVE_DIR / f for f in (*face, *CORE)] + [REPO / spec.model]
     nested: dict[str, Path] = {}  # sources/<folder>/<file> of a vendored library
     for e in spec.extra:
-        p = NATIVE_DIR / e
+        p = REPO / e
         if p.is_dir():
-            nested.update({f"{e}/{f.name}": f for f in sorted(p.iterdir()) if f.is_file()})
+            nested.update({f"{p.name}/{f.name}": f for f in sorted(p.iterdir()) if f.is_file()})
         else:
             layer.append(p)
     h = hashlib.sha256(repr((spec.name, spec.twin, spec.data, spec.drop, spec.description, cc, CFLAGS,
@@ -389,7 +395,7 @@ def build_native_fmu(spec: NativeSpec, twin: Twin, dest: Path, force: bool = Fal
     for n, f in nested.items():
         files[n] = f.read_text()
     sources = [s for s in files if s.endswith(".c") and "/" not in s]
-    first = [face[0], "fmu_layer.c", spec.model]
+    first = [face[0], "fmu_layer.c", Path(spec.model).name]
     sources = [*first, *sorted(s for s in sources if s not in first)]
     plat = PLATFORMS[fmi_version]
     with tempfile.TemporaryDirectory(prefix="build_native_") as tmp:

@@ -33,7 +33,7 @@ from controllers_fmu.base import Measurement
 from controllers_fmu.lpv import ArxModel, SvmLpvModel
 from controllers_fmu.mpc import LinearMpc, LpvMpc, MpcConfig
 from cosim.build import build_any, twin
-from cosim.build_native import NATIVE_DIR, _twin_description
+from cosim.build_native import REPO, _twin_description
 from cosim.signals_gen import random_steps
 from fmus.engine import EngineModel
 
@@ -161,9 +161,9 @@ def stress_rows(path: Path | None, core, model, points) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------- shared
 def test_vendored_daqp_is_the_python_version():
     """The C solves its QPs with the daqp version the Python MPC imports (the same iterations)."""
-    vendored = (NATIVE_DIR / "daqp" / "VERSION").read_text().split()[1]
+    vendored = (REPO / "controllers_fmu" / "mpc" / "native" / "vendor" / "daqp" / "VERSION").read_text().split()[1]
     assert vendored == importlib.metadata.version("daqp"), (
-        f"fmu_common/native/daqp is {vendored}, the Python daqp {importlib.metadata.version('daqp')}: "
+        f"controllers_fmu/mpc/native/vendor/daqp is {vendored}, the Python daqp {importlib.metadata.version('daqp')}: "
         "vendor the same version (or install it) so that both sides run the same algorithm")
 
 

@@ -57,7 +57,8 @@ def test_plain_c_host_with_an_empty_environment(natives, chost, tmp_path):
     variables) and steps it 200 cycles."""
     import subprocess
 
-    for name, path in natives.items():
+    for name in NAMES:  # the FMI 2.0 FMUs (test_fmi3.py runs the FMI 3.0 twins in chost3)
+        path = natives[name]
         where = tmp_path / name
         with zipfile.ZipFile(path) as z:
             z.extractall(where)
@@ -100,3 +101,32 @@ def test_without_mingw_the_build_says_so_once_and_ships_linux64_only(tmp_path, m
         names = zipfile.ZipFile(p).namelist()
         assert not any(n.startswith("binaries/win64/") for n in names) and any(
             n.startswith("binaries/linux64/") for n in names)
+
+
+def test_each_models_c_lives_beside_its_twin_and_the_fmu_carries_it_unchanged(natives):
+    """The floor plan: fmu_common/native holds only what every native FMU shares (the FMI layer, its faces,
+    the ABI headers, vec_math.h, the Python FMUs' loader); each model's C sits in a native/ folder of its
+    Python twin's package; each FMU's sources/ carry those files byte for byte."""
+    import re
+    from pathlib import Path
+
+    from cosim.build_native import CORE, FACES, NATIVE_DIR, NATIVE_SPECS, REPO
+
+    assert {p.name for p in NATIVE_DIR.iterdir()} == {*CORE, *FACES[2], *FACES[3], "fmu_loader.c"}
+    for name, spec in NATIVE_SPECS.items():
+        model = Path(spec.model)
+        assert model.parent.name == "native" and (REPO / model.parent.parent / "__init__.py").is_file(), spec.model
+        z = zipfile.ZipFile(natives[name])
+        for where in (spec.model, *spec.extra):
+            p = REPO / where
+            files = sorted(p.iterdir()) if p.is_dir() else [p]
+            for f in files:
+                member = f"sources/{p.name}/{f.name}" if p.is_dir() else f"sources/{f.name}"
+                assert z.read(member) == f.read_bytes(), (name, member)
+    # no circle: the MPC core (mpc_core.c, mpc_qp.c) names no function the FMU model (mpc_model.c) defines
+    mpc = REPO / "controllers_fmu" / "mpc" / "native"
+    defined = set(re.findall(r"^(?!static)[A-Za-z_][\w \*]*?\b(\w+)\([^;{]*\)\s*\{", (mpc / "mpc_model.c").read_text(),
+                             re.M))
+    for core in ("mpc_core.c", "mpc_qp.c", "mpc_core.h", "mpc_qp.h"):
+        used = set(re.findall(r"\b(\w+)\s*\(", (mpc / core).read_text()))
+        assert not used & defined, (core, used & defined)

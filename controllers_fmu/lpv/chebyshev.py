@@ -22,7 +22,7 @@ Evaluation order (machine independence): everything is ``+ - * /`` on doubles in
 ``exp``, no BLAS: the tables T_n, T'_n, T''_n by their three-term recurrences (below), each product
 of tables left to right, every sum over j (and over q in the Hessian contraction) sequential from the
 first term, as numpy's reduction along a non-contiguous axis runs it (:func:`seq_sum0`). The C MPC
-(``fmu_common/native/mpc_core.c``) does the same operations in the same order, so both give the same
+(``controllers_fmu/mpc/native/mpc_core.c``) does the same operations in the same order, so both give the same
 bits on every machine. Derivatives, with ∂ps_a/∂u_{p_index[a]} = 1/p_scale_a::
 
     T_{n+1} = (2x) T_n - T_{n-1},  T'_{n+1} = 2 T_n + (2x) T'_n - T'_{n-1},  T''_{n+1} = 4 T'_n + (2x) T''_n - T''_{n-1}

@@ -1,5 +1,5 @@
 /*
- * mpc_qp.c - daqp (vendored, fmu_common/native/daqp) compiled as one translation unit with its allocations
+ * mpc_qp.c - daqp (vendored, controllers_fmu/mpc/native/vendor/daqp) compiled as one translation unit with its allocations
  * served from the caller's arena (see mpc_qp.h), and the one call the MPC makes.
  *
  * The Python package daqp 0.11.0 compiles the same sources with -O3 -fassociative-math -fno-signed-zeros

@@ -1,5 +1,5 @@
 /*
- * mpc_qp.h - the MPC's QP solved by the vendored daqp (fmu_common/native/daqp, DAQP_VERSION), called as the
+ * mpc_qp.h - the MPC's QP solved by the vendored daqp (controllers_fmu/mpc/native/vendor/daqp, DAQP_VERSION), called as the
  * Python package daqp calls it (daqp.solve -> daqp_quadprog with the package's default settings and the
  * given primal_tol), so both sides run the same dual active-set iterations on the same data.
  *

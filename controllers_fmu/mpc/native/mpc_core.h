@@ -3,7 +3,7 @@
  * controllers_fmu/lpv/kernel.py) in C99: the same SQP with the true Newton step, the same merit test,
  * second-order correction, KKT success rule, second starts, bias estimate and fallbacks, and the same
  * solver_status codes (controllers_fmu/mpc/config.py STATUS_DOC). The QPs are solved by the vendored daqp
- * (fmu_common/native/daqp, the version the Python core runs), through mpc_qp.c.
+ * (controllers_fmu/mpc/native/vendor/daqp, the version the Python core runs), through mpc_qp.c.
  *
  * No allocation: every array is sized for the largest horizon (MPC_MAX_HORIZON) inside the Mpc struct,
  * which the caller owns (the FMU layer copies it as the FMU state, and before each doStep), or, for what is
@@ -85,8 +85,10 @@ typedef struct {
     MpcQp qp;
 } Mpc;
 
-/* the kernel forms of the model data (defined by the FMU model, from the generated mpc_data.h); NULL if none */
-const MpcKernel *mpc_kernel(int index);
+/* the kernel forms of the model data (the FMU model's, from its generated mpc_data.h), registered by the model
+ * before mpc_configure (once per process; the same table for every instance): the core names nothing of the
+ * model, which only includes the core's header */
+void mpc_use_kernels(const MpcKernel *forms, int n);
 
 /* 0 ok; else a message in why (as MpcConfig's validation); kern_index -1: the linear model v_lin */
 int mpc_configure(Mpc *m, const MpcSettings *s, int kern_index, const double *v_lin, char *why, size_t nwhy);

@@ -20,6 +20,18 @@
 #define FROZEN_RELAXATION 0.5
 #define BIAS_GAIN 0.5
 #define NMAX MPC_MAX_HORIZON
+static const MpcKernel *KERNEL_FORMS; /* set by mpc_use_kernels: the model's data, the same for every instance */
+static int N_KERNEL_FORMS;
+
+void mpc_use_kernels(const MpcKernel *forms, int n) {
+    KERNEL_FORMS = forms;
+    N_KERNEL_FORMS = forms ? n : 0;
+}
+
+static const MpcKernel *mpc_kernel(int index) {
+    return index >= 0 && index < N_KERNEL_FORMS ? &KERNEL_FORMS[index] : NULL;
+}
+
 #define KERN(m) ((m)->kern_index < 0 ? NULL : mpc_kernel((m)->kern_index))
 
 /* ------------------------------------------------------------------ model evaluation (kernel.py) */
