@@ -335,7 +335,8 @@ def calibrate(
         m_true = np.array([r["lambda_air"] * smoke.afr_stoich * r["fuel_mg"] for r in row])
         m_sd1 = np.array([replace(smoke, ve_speed_rpm=(0.0, 1.0), ve=(1.0, 1.0)).air_mg(r["p_man_kPa"], n)
                           for r in row])
-        ve.append(float(np.dot(m_true, m_sd1) / np.dot(m_sd1, m_sd1)))
+        # exactly rounded sums (math.fsum), not a BLAS dot, whose summation order follows the OpenBLAS kernel
+        ve.append(math.fsum(m_true * m_sd1) / math.fsum(m_sd1 * m_sd1))
     smoke = replace(smoke, ve_speed_rpm=tuple(speeds), ve=tuple(ve))
     box = CommandBox(fuel_mg=s.fuel_range_mg, soi_deg_atdc=s.soi_range_deg, vgt_pct_open=s.vgt_range_pct)
     tab = {k: [[r[k] for r in row] for row in rows] for k in MAP_NAMES}

@@ -276,7 +276,9 @@ def combustion_cycle(
         # tau = T_b^2 / (E |dT/dt|), |dT/dt| = T_b * cool
         x_no = dxdt * t_b / (E_NO * cool)
         x_no = x_no / (1.0 + x_no * (1.0 / nx.x_no_eq))
-        x_sum = float(np.dot(dxs, x_no))
+        # summed term after term (as the C twin does): a BLAS dot sums in an order that depends on the
+        # OpenBLAS kernel, which moved the plant's NOx, and everything identified from it, in the last bits
+        x_sum = float(np.cumsum(dxs * x_no)[-1])
         dilution = (1.0 + cp.afr_st / nx.phi_b) / (lam * cp.afr_st + 1.0)
         nox_ppm = nx.k_nox * 1e6 * x_sum * dilution
 
