@@ -10,11 +10,12 @@ What is held, and why (docs/numerics.md):
   another numpy dispatch (numpy's SIMD ``tanh``/``exp`` differ in the last bit);
 * the LPV-MPC (the Python core, LpvMPC.fmu and LpvMPCNative.fmu) on a fixed measurement sequence:
   **bit-identical** (its hot path is plain floats, the model's sums run in a fixed order, daqp is C);
-* the LPV-MPC in closed loop with the Python plant core: the **same solver_status on every cycle** and
-  commands and costs within ``MPC_REL`` of each column's scale. The plant core is not yet
-  machine-independent (numpy's exp/log and a BLAS dot in its NOx integral: its outputs move in the
-  last bits), so the measurements differ by a few ulp. Measured on this machine, 60 cycles at
-  1500 rpm, Haswell against SkylakeX: at most 4.8e-13 absolute. With the old RBF model the same
+* the Python plant core and the LPV-MPC in closed loop with it: **bit-identical** under every OpenBLAS
+  kernel (the plant's NOx integral sums term after term, no BLAS dot); under another numpy dispatch the
+  plant's array ``exp``/``log``/``**`` (numpy's SIMD) move its outputs in the last bits, so there the
+  loop keeps the **same solver_status on every cycle** and commands and costs within ``MPC_REL`` of
+  each column's scale. Measured on this machine, 60 cycles at 1500 rpm, before the NOx integral's
+  fixed order: Haswell against SkylakeX at most 4.8e-13 absolute. With the old RBF model the same
   comparison differed by 2e-5 (issue 27): its kernel sums cancelled 9 digits.
 
 A kernel the CPU cannot run is not skipped silently: the test names what it ran, and fails if
@@ -122,6 +123,9 @@ def test_every_kernel_and_dispatch_gives_the_same_numbers(fmus):
             assert got[k] == ref[k], f"{name}: {k} moved"
         if "OPENBLAS_CORETYPE" in env:
             assert got["imitation"] == ref["imitation"], f"{name}: other imitation commands"
+            # the plant sums in a fixed order (no BLAS): the plant, and the closed loop through it, are the same bits
+            assert got["plant"] == ref["plant"], f"{name}: the Python plant moved"
+            assert got["lpv_core"] == ref["lpv_core"], f"{name}: the closed loop through the Python plant moved"
         else:  # numpy's own SIMD tanh/exp differ in the last bit (measured 1.5e-15 relative)
             assert_close(_rows(got["imitation"]), _rows(ref["imitation"]), IMI_REL, f"{name} imitation")
         for k, b in base.items():
