@@ -171,7 +171,10 @@ class ProductionNox:
             return base
         x = np.array(ns[:3])
         y = np.array([self.at_nominal(torque_Nm, n) for n in ns[:3]])
-        slope = float(np.polyfit(x, y, 1)[0])  # ppm/rpm (negative: NOx rises as speed falls)
+        # the least-squares line's slope [ppm/rpm] (negative: NOx rises as speed falls), its sums exactly
+        # rounded: np.polyfit's LAPACK solve sums in the order of the OpenBLAS kernel
+        dx, dy = x - math.fsum(x) / len(x), y - math.fsum(y) / len(y)
+        slope = math.fsum(dx * dy) / math.fsum(dx * dx)
         return float(min(max(base + slope * (speed_rpm - ns[0]), 0.0), max(self.ceiling_ppm, base)))
 
 
