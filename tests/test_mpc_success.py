@@ -128,7 +128,8 @@ def test_second_start_past_the_bound(model, exact):
     ctrl = OneStart(model, MpcConfig())
     ctrl.u_prev, ctrl.d = np.array(up), np.array(d)
     cmd = ctrl.step(Measurement(ref, *x, 1500.0))
-    assert cmd.u[1] == MpcConfig().u_max[1] and cmd.diagnostics["solver_status"] == STATUS_OK
+    # on the bound to rounding (the re-identified model of issue 27 ends it 8.5e-14 inside)
+    assert abs(cmd.u[1] - MpcConfig().u_max[1]) <= 1e-9 and cmd.diagnostics["solver_status"] == STATUS_OK
     assert abs(cmd.u[1] - u_opt[1]) > 0.9
 
 
