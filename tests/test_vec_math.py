@@ -108,7 +108,9 @@ def test_native_binaries_call_no_libm_transcendental(name, project_fmus, tmp_pat
     objdump = shutil.which("x86_64-w64-mingw32-objdump")
     dll = tmp_path / "binaries" / "win64" / f"{name}.dll"
     if objdump and dll.exists():
-        asm = subprocess.run([objdump, "-d", str(dll)], capture_output=True, text=True, check=True).stdout
+        # the code only (-j .text): objdump -d also decodes data sections such as .ctors as instructions
+        asm = subprocess.run([objdump, "-d", "-j", ".text", str(dll)], capture_output=True, text=True,
+                             check=True).stdout
         where, fn = set(), None
         for ln in asm.splitlines():
             m = re.match(r"^[0-9a-f]+ <(.*)>:$", ln)
@@ -118,3 +120,4 @@ def test_native_binaries_call_no_libm_transcendental(name, project_fmus, tmp_pat
                 where.add(fn)
         assert where <= {"__mingw_pformat", "__pformat_efloat", "__pformat_float", "__pformat_gfloat",
                          "__pformat_xldouble", "_fpreset", "fpreset"}, where
+        assert "__mingw_pformat" in where, "the scan found no x87 code at all: is it still looking?"
