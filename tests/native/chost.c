@@ -20,27 +20,12 @@
  * Portable C99: cc -std=c99 -o chost chost.c -ldl, or
  * x86_64-w64-mingw32-gcc -std=c99 -D__USE_MINGW_ANSI_STDIO=1 -o chost.exe chost.c
  */
-#ifdef _WIN32
-#include <windows.h>
-typedef HMODULE Lib;
-static Lib lib_open(const char *path) { return LoadLibraryA(path); }
-static void *lib_sym(Lib l, const char *name) { return (void *)GetProcAddress(l, name); }
-static void lib_close(Lib l) { FreeLibrary(l); }
-static const char *lib_error(void) { return "LoadLibraryA failed"; }
-#else
-#include <dlfcn.h>
-typedef void *Lib;
-static Lib lib_open(const char *path) { return dlopen(path, RTLD_NOW | RTLD_LOCAL); }
-static void *lib_sym(Lib l, const char *name) { return dlsym(l, name); }
-static void lib_close(Lib l) { dlclose(l); }
-static const char *lib_error(void) { return dlerror(); }
-#endif
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
-#include "x87_pc.h"
+#include "host_lib.h"
 
 typedef void *Comp;
 typedef void (*Logger)(void *, const char *, int, const char *, const char *, ...);
@@ -90,12 +75,6 @@ static int print_outputs(Comp c, GetRealFn get_real, GetIntFn get_int, int argc,
     return 0;
 }
 
-#define SYM(var, type, name)                                                                                 \
-    type var = (type)lib_sym(lib, name);                                                                       \
-    if (!var) {                                                                                              \
-        fprintf(stderr, "missing %s\n", name);                                                               \
-        return 2;                                                                                            \
-    }
 
 int main(int argc, char **argv) {
     if (argc < 6) {

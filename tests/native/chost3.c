@@ -12,28 +12,16 @@
  * terminates, frees and exits 0; any failure exits 1-4. CHOST_TRACE=1 and CHOST_X87_PC=53|64 as in
  * chost.c.
  *
- * Portable C99: cc -std=c99 -o chost3 chost3.c -ldl (or a cross compiler; MinGW without -ldl)
+ * Portable C99 (with host_lib.h beside it): cc -std=c99 -o chost3 chost3.c -ldl (or a cross compiler;
+ * MinGW without -ldl)
  */
-#ifdef _WIN32
-#include <windows.h>
-typedef HMODULE Lib;
-static Lib lib_open(const char *path) { return LoadLibraryA(path); }
-static void *lib_sym(Lib l, const char *name) { return (void *)GetProcAddress(l, name); }
-static void lib_close(Lib l) { FreeLibrary(l); }
-#else
-#include <dlfcn.h>
-typedef void *Lib;
-static Lib lib_open(const char *path) { return dlopen(path, RTLD_NOW | RTLD_LOCAL); }
-static void *lib_sym(Lib l, const char *name) { return dlsym(l, name); }
-static void lib_close(Lib l) { dlclose(l); }
-#endif
 #include <stdbool.h>
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
-#include "x87_pc.h"
+#include "host_lib.h"
 
 typedef void *Inst;
 typedef void (*LogFn)(void *env, int status, const char *category, const char *message);
@@ -70,12 +58,6 @@ static int print_outputs(Inst c, GetF64Fn get_f, GetI32Fn get_i, int argc, char 
     return 0;
 }
 
-#define SYM(var, type, name)                                                                                 \
-    type var = (type)lib_sym(lib, name);                                                                       \
-    if (!var) {                                                                                              \
-        fprintf(stderr, "missing %s\n", name);                                                               \
-        return 2;                                                                                            \
-    }
 
 int main(int argc, char **argv) {
     if (argc < 6) {
@@ -84,7 +66,7 @@ int main(int argc, char **argv) {
     }
     Lib lib = lib_open(argv[1]);
     if (!lib) {
-        fprintf(stderr, "loading %s failed\n", argv[1]);
+        fprintf(stderr, "loading %s: %s\n", argv[1], lib_error());
         return 2;
     }
     SYM(inst, InstFn, "fmi3InstantiateCoSimulation")

@@ -17,7 +17,7 @@
 #include <stdlib.h>
 
 #include "vec_math.h"
-#include "x87_pc.h"
+#include "host_lib.h"
 
 enum { N = 1 << 20 };
 static double X[N], Y[N], Z[N];
