@@ -1,8 +1,10 @@
 """EnginePlantNative and BenchmarkECUNative (C) held equal to their Python twins EnginePlant.fmu and
-BenchmarkECU.fmu: the same variables, and the same numbers (every output within 1e-9, absolute, or
-relative where the value is larger than 1) and the same fmi2 status on random open-loop steps over
-the whole input box (saturation, boundaries, bad inputs and step sizes) and in closed loops with
-every controller. The long versions (20 000 random steps, 10 000-cycle loops) are marked slow."""
+BenchmarkECU.fmu: the same variables, and the same numbers and the same fmi2 status on random
+open-loop steps over the whole input box (saturation, boundaries, bad inputs and step sizes) and in
+closed loops with every controller. The plants are equal bit for bit (both compute every exp, log
+and power with vec_math's functions, the same operations in the same order); elsewhere every output
+is held within 1e-9, absolute, or relative where the value is larger than 1. The long versions
+(20 000 random steps, 10 000-cycle loops) are marked slow."""
 
 from __future__ import annotations
 
@@ -130,7 +132,7 @@ def _run_open_loop_plant(natives, project_fmus, n_steps, seed=5, params=None):
     c, py = Raw(natives["EnginePlantNative"], "c", params), Raw(project_fmus["EnginePlant"], "py", params)
     outs = list(PLANT_OUTPUTS)
     worst, statuses, t = 0.0, {0: 0, 2: 0}, 0.0
-    assert max(_diff(a, b) for a, b in zip(c.get(outs), py.get(outs), strict=True)) <= TOL  # initial outputs
+    assert c.get(outs) == py.get(outs)  # the initial outputs, bit for bit
     rng = np.random.default_rng(seed)
     for k in range(n_steps):
         u, h = _plant_case(rng, k)
@@ -143,6 +145,7 @@ def _run_open_loop_plant(natives, project_fmus, n_steps, seed=5, params=None):
         got, want = c.get(outs), py.get(outs)
         if sc != 0:
             assert got == before, (k, "a refused step changed the outputs")
+        assert got == want, (k, u, h, [(o, a, b) for o, a, b in zip(outs, got, want, strict=True) if a != b])
         d = max(_diff(a, b) for a, b in zip(got, want, strict=True))
         assert d <= TOL, (k, u, h, d, outs[int(np.argmax([_diff(a, b) for a, b in zip(got, want, strict=True)]))])
         worst = max(worst, d)
@@ -156,7 +159,7 @@ def _run_open_loop_plant(natives, project_fmus, n_steps, seed=5, params=None):
 def test_plant_random_open_loop_steps_equal_the_python_plant(natives, project_fmus):
     """2000 random steps over the input box (and beyond: saturation), the boundaries, NaN/inf/huge
     inputs, speed <= 0, zero/negative/non-finite and non-cycle step sizes: the same status on every
-    step, a refused step leaves the state untouched (the next steps still agree), outputs within 1e-9."""
+    step, a refused step leaves the state untouched (the next steps still agree), every output equal bit for bit."""
     worst, statuses = _run_open_loop_plant(natives, project_fmus, 2000)
     assert statuses[2] > 20 and statuses[0] > 1500, statuses  # the bad cases were exercised
     assert worst <= TOL

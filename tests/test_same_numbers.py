@@ -10,13 +10,13 @@ What is held, and why (docs/numerics.md):
   another numpy dispatch (numpy's SIMD ``tanh``/``exp`` differ in the last bit);
 * the LPV-MPC (the Python core, LpvMPC.fmu and LpvMPCNative.fmu) on a fixed measurement sequence:
   **bit-identical** (its hot path is plain floats, the model's sums run in a fixed order, daqp is C);
-* the Python plant core and the LPV-MPC in closed loop with it: **bit-identical** under every OpenBLAS
-  kernel (the plant's NOx integral sums term after term, no BLAS dot); under another numpy dispatch the
-  plant's array ``exp``/``log``/``**`` (numpy's SIMD) move its outputs in the last bits, so there the
-  loop keeps the **same solver_status on every cycle** and commands and costs within ``MPC_REL`` of
-  each column's scale. Measured on this machine, 60 cycles at 1500 rpm, before the NOx integral's
-  fixed order: Haswell against SkylakeX at most 4.8e-13 absolute. With the old RBF model the same
-  comparison differed by 2e-5 (issue 27): its kernel sums cancelled 9 digits.
+* the Python plant core and the LPV-MPC in closed loop with it (the core, LpvMPC.fmu, LpvMPCNative.fmu):
+  **bit-identical** under every OpenBLAS kernel and every numpy dispatch. The plant computes its exp, log
+  and powers with ``fmu_common.vec_math`` (only correctly rounded operations, as the native FMUs'
+  vec_math.h) and sums in a fixed order. Before (numpy's SIMD ``exp``/``log``/``**``), another numpy
+  dispatch moved the plant's outputs in the last bits and the loop's commands by up to 6e-15 of their
+  scale; with the old RBF model the same comparison differed by 2e-5 (issue 27): its kernel sums
+  cancelled 9 digits.
 
 A kernel the CPU cannot run is not skipped silently: the test names what it ran, and fails if
 OPENBLAS_CORETYPE had no effect on any setting (no second kernel compared).
@@ -37,7 +37,7 @@ from cosim.fmubuild.build import build_any
 
 PROBE = Path(__file__).resolve().parent / "fixtures" / "same_numbers_probe.py"
 REPO = Path(__file__).resolve().parents[1]
-#: the LPV-MPC's commands and costs across settings, relative to each column's largest magnitude
+#: the C LPV-MPC against the Python core in one process, relative to each column's largest magnitude
 #: (measured 4.8e-13 absolute on commands up to 80 mg: 6e-15)
 MPC_REL = 1e-10
 #: the imitation step under another numpy dispatch (np.tanh / np.exp of another instruction set), relative
@@ -121,17 +121,15 @@ def test_every_kernel_and_dispatch_gives_the_same_numbers(fmus):
         assert got["identify"] == ref["identify"], f"{name}: another identified model"
         for k in ("open_loop_core", "open_loop_fmu", "open_loop_native"):  # the MPC on the same measurements
             assert got[k] == ref[k], f"{name}: {k} moved"
+        # the plant's exp/log/power are vec_math's and its sums run in a fixed order: the plant, and the
+        # closed loops through it, are the same bits under every kernel and every numpy dispatch
+        assert got["plant"] == ref["plant"], f"{name}: the Python plant moved"
+        for k in base:
+            assert got[k] == ref[k], f"{name}: the closed loop through the Python plant moved ({k})"
         if "OPENBLAS_CORETYPE" in env:
             assert got["imitation"] == ref["imitation"], f"{name}: other imitation commands"
-            # the plant sums in a fixed order (no BLAS): the plant, and the closed loop through it, are the same bits
-            assert got["plant"] == ref["plant"], f"{name}: the Python plant moved"
-            assert got["lpv_core"] == ref["lpv_core"], f"{name}: the closed loop through the Python plant moved"
         else:  # numpy's own SIMD tanh/exp differ in the last bit (measured 1.5e-15 relative)
             assert_close(_rows(got["imitation"]), _rows(ref["imitation"]), IMI_REL, f"{name} imitation")
-        for k, b in base.items():
-            r = _rows(got[k])
-            assert np.array_equal(r[:, 4], b[:, 4]), f"{name} {k}: another solver_status"
-            assert_close(r[:, :4], b[:, :4], MPC_REL, f"{name} {k}")
         ran.append(f"{name} ({'/'.join(got['blas'])})")
     assert len(kernels_seen) >= 2, f"only one OpenBLAS kernel compared ({kernels_seen})"
     print("compared:", ", ".join(ran))

@@ -96,7 +96,7 @@ SPECS: dict[str, FmuSpec] = {
     s.name: s
     for s in [
         FmuSpec("EnginePlant", "fmus/engineplant_slave.py", "engineplant_pkg",
-                (*SHELL, "fmus/__init__.py",
+                (*SHELL, "fmu_common/vec_math.py", "fmus/__init__.py",
                  *(f"fmus/engine/{m}.py" for m in ("__init__", "airpath", "combustion", "model", "params")))),
         FmuSpec("BenchmarkECU", "controllers_fmu/benchmarkecu_slave.py", "benchmarkecu_pkg",
                 (*SHELL, *_CTRL, *(f"controllers_fmu/benchmark/{m}.py" for m in ("__init__", "ecu", "maps"))),

@@ -38,6 +38,8 @@ from __future__ import annotations
 
 import math
 
+from fmu_common.vec_math import exp_s, power_s
+
 from .params import AirPathParams
 
 R_A = 287.0  # J/(kg K) air [HEY]
@@ -62,8 +64,8 @@ class AirPath:
         self.t_amb = t_amb_K
         self.rho_amb = p_amb_Pa / (R_A * t_amb_K)
         # W_c = Phi * k_phi * omega
-        self.k_phi = 4.0 / 3.0 * math.pi * ap.r_c_m**3 * p_amb_Pa / (R_A * t_amb_K)
-        self.k_psi = 2.0 * CP_A * t_amb_K / (ap.r_c_m**2)  # Psi = k_psi (Pi^K - 1)/omega^2
+        self.k_phi = 4.0 / 3.0 * math.pi * (ap.r_c_m * ap.r_c_m * ap.r_c_m) * p_amb_Pa / (R_A * t_amb_K)
+        self.k_psi = 2.0 * CP_A * t_amb_K / (ap.r_c_m * ap.r_c_m)  # Psi = k_psi (Pi^K - 1)/omega^2
 
     def eta_vol(self, p_im: float, n_rpm: float) -> float:
         """Volumetric efficiency [WE11 eq. 7]."""
@@ -77,7 +79,7 @@ class AirPath:
         pi_c = p_im / p_amb
         om2 = omega * omega
         if pi_c > 1.0:
-            pik = pi_c**K_A
+            pik = power_s(pi_c, K_A)
             psi = self.k_psi * (pik - 1.0) / om2
             dpsi_dp = self.k_psi * K_A * pik / (pi_c * p_amb * om2)
         else:
@@ -94,7 +96,7 @@ class AirPath:
             dphi_dp = 0.0
         w_c = phi * self.k_phi * omega
         dw = dphi_dp * self.k_phi * omega
-        eta_c = ap.eta_c_max - ap.eta_c_curv * (phi - ap.phi_opt) ** 2
+        eta_c = ap.eta_c_max - ap.eta_c_curv * (phi - ap.phi_opt) * (phi - ap.phi_opt)
         if eta_c < ap.eta_c_min:
             eta_c = ap.eta_c_min
         eta_c = eta_c * self.eta_factor
@@ -106,7 +108,7 @@ class AirPath:
         if dp > 0.0 and ap.a_leak_m2 > 0.0:
             k = ap.a_leak_m2 * math.sqrt(2.0 * self.rho_amb)
             w_c += k * dp / math.sqrt(dp + 1000.0)
-            dw -= k * (0.5 * dp + 1000.0) / (dp + 1000.0) ** 1.5
+            dw -= k * (0.5 * dp + 1000.0) / ((dp + 1000.0) * math.sqrt(dp + 1000.0))
         return w_c, dw, p_c, t_c
 
     def turbine(
@@ -124,11 +126,11 @@ class AirPath:
         w_t = c * d / sq
         dw = c * 2.0 * p_em * (0.5 * abs(d) + delta) / (ad * sq)
         if p_em > p_amb and w_t > 0.0:
-            e = 1.0 - (p_amb / p_em) ** K_E
+            e = 1.0 - power_s(p_amb / p_em, K_E)
             c_s = math.sqrt(2.0 * CP_E * t_em * e)
             bsr = ap.r_t_m * omega / c_s if c_s > 1e-6 else 10.0
             eta = ap.eta_t_max * (ap.eta_t_vgt_closed + (1.0 - ap.eta_t_vgt_closed) * u)
-            eta -= ap.eta_t_curv * (bsr - ap.bsr_opt) ** 2
+            eta -= ap.eta_t_curv * (bsr - ap.bsr_opt) * (bsr - ap.bsr_opt)
             if eta < 0.02:
                 eta = 0.02
             eta = eta * self.eta_factor
@@ -159,7 +161,7 @@ class AirPath:
         p_im, p_em, om, u, u_prev = state
         n = max(ap.min_substeps, math.ceil(dt_s / ap.h_max_s - 1e-9))
         h = dt_s / n
-        a_u = 1.0 - math.exp(-h / ap.tau_vgt_s)
+        a_u = 1.0 - exp_s(-h / ap.tau_vgt_s)
         k_vol = n_rpm * self.v_d / (120.0 * R_A)
         s_pim = s_pem = s_wei = s_wc = s_wt = s_tem = 0.0
         t = 0.0

@@ -70,7 +70,11 @@ One call of :func:`combustion_cycle` evaluates one engine cycle of one
    -0.46 bar (p_im > p_em) along the production schedule, i.e. pumping work is gained, not
    lost.
 
-Everything scalar is Python ``math``; only the crank-angle grid is numpy.
+Every exp, log and power is ``fmu_common.vec_math``'s (the native FMUs' own, bit for bit): numpy's and
+libm's differ between CPUs and platforms in the last bit, and so did the plant. The crank-angle
+passes run where they change something (the Wiebe terms from SOC until both are 1 in double; the NO
+parcels until the last one that burns), as in the C twin (``native/engine_model.c``), which computes
+the same operations in the same order; its results equal these bit for bit (``tests/test_native_twins.py``).
 """
 
 from __future__ import annotations
@@ -80,6 +84,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from fmu_common.vec_math import exp, exp_s, log, log_c, log_s, power, power_c, power_s, sincos_s
+
 from .params import CombustionParams, GeometryParams, NoxParams
 
 R_U = 8.3143  # J/(mol K), universal gas constant [HEY]
@@ -88,6 +94,9 @@ CP_EXH = 1150.0  # J/(kg K), burned gas around 600-900 K [HEY table A.?; WE11 us
 E_NO = 69090.0  # K, activation temperature of N + O2 / O + N2 [HEY eq. 11.8]
 GRID_START_DEG = -45.0
 GRID_STEP_DEG = 1.0
+#: where -6.9 z^m is below -40, the Wiebe term 1 - exp(-6.9 z^m) is 1.0 exactly in double (exp(-40) is
+#: below half an ulp of 1): from there on it is not evaluated
+WIEBE_ARG_MAX = 40.0
 
 
 class Grid:
@@ -104,28 +113,24 @@ class Grid:
         )
         self.v = self.volume(self.theta)
         self.gamma = gamma
-        self.v_g = self.v**gamma
-        self.v_g1 = self.v ** (gamma - 1.0)
+        self.v_g = power(self.v, gamma)
+        self.v_g1 = power(self.v, gamma - 1.0)
+        self.inv_v_g = 1.0 / self.v_g
         self.v0 = float(self.v[0])
-        self.v_ivc = float(self.volume(np.array([geo.ivc_deg_atdc]))[0])
+        self.v_ivc = self.volume_scalar(geo.ivc_deg_atdc)
         self.theta0 = float(self.theta[0])
         self.theta_end = float(self.theta[-1])
+        self.v0_g = power_s(self.v0, gamma)  # = v_g[0]: the same function of the same number
 
     def volume(self, theta_deg: np.ndarray) -> np.ndarray:
-        """Cylinder volume [m^3] at crank angle theta [CAD aTDC]."""
-        th = np.radians(theta_deg)
-        rr = self.geo.conrod_ratio
-        return self.v_c + 0.5 * self.v_d_cyl * (
-            rr + 1.0 - np.cos(th) - np.sqrt(rr * rr - np.sin(th) ** 2)
-        )
+        """Cylinder volume [m^3] at crank angles theta [CAD aTDC]."""
+        return np.array([self.volume_scalar(float(t)) for t in np.asarray(theta_deg, dtype=np.float64)])
 
     def volume_scalar(self, theta_deg: float) -> float:
         """Cylinder volume [m^3] at one crank angle."""
-        th = math.radians(theta_deg)
+        s, c = sincos_s(math.radians(theta_deg))
         rr = self.geo.conrod_ratio
-        return self.v_c + 0.5 * self.v_d_cyl * (
-            rr + 1.0 - math.cos(th) - math.sqrt(rr * rr - math.sin(th) ** 2)
-        )
+        return self.v_c + 0.5 * self.v_d_cyl * (rr + 1.0 - c - math.sqrt(rr * rr - s * s))
 
 
 @lru_cache(maxsize=16)
@@ -139,14 +144,13 @@ def ignition_delay_deg(p_bar: float, t_K: float, s_p_m_s: float, cetane: float) 
     e_a = 618840.0 / (cetane + 25.0)
     p = max(p_bar, 14.0)
     t = min(max(t_K, 500.0), 1500.0)
-    return (0.36 + 0.22 * s_p_m_s) * math.exp(
-        e_a * (1.0 / (R_U * t) - 1.0 / 17190.0) + (21.2 / (p - 12.4)) ** 0.63
-    )
+    return (0.36 + 0.22 * s_p_m_s) * exp_s(e_a * (1.0 / (R_U * t) - 1.0 / 17190.0) + power_s(21.2 / (p - 12.4), 0.63))
 
 
 def eta_comb(lam: float, lam_comb: float) -> float:
     """Combustion efficiency vs lambda: 0.99 (1 - exp(-(lambda/l)^3)) (assumed form)."""
-    return 0.99 * (1.0 - math.exp(-((lam / lam_comb) ** 3)))
+    x = lam / lam_comb
+    return 0.99 * (1.0 - exp_s(-(x * x * x)))
 
 
 def phasing_factor(cp: CombustionParams, ca50_deg: float) -> float:
@@ -166,6 +170,20 @@ def fmep_bar(cp: CombustionParams, p_max_bar: float, s_p_m_s: float) -> float:
         + cp.fmep_c_bar_s_m * s_p_m_s
         + cp.fmep_d_bar_s2_m2 * s_p_m_s * s_p_m_s
     )
+
+
+def _wiebe_arg(z: np.ndarray, c: float, m1: float) -> np.ndarray:
+    """-6.9 (z c)^m1 for z > 0 (the cube multiplied out; other powers as exp(m1 log))."""
+    zc = z * c
+    if m1 == 3.0:
+        return -6.9 * (zc * zc * zc)
+    return power(zc, m1) * -6.9
+
+
+def _first(mask: np.ndarray) -> int:
+    """The first index where mask holds, or its length."""
+    k = int(np.argmax(mask)) if mask.size else 0
+    return k if mask.size and mask[k] else mask.size
 
 
 def combustion_cycle(
@@ -199,9 +217,9 @@ def combustion_cycle(
     # --- ignition delay from polytropic compression to SOI [HH79] ---
     n_c = cp.n_poly
     v_soi = grid.volume_scalar(soi_deg)
-    ratio = grid.v_ivc / v_soi
-    p_soi_bar = p_ivc_Pa * ratio**n_c * 1e-5
-    t_soi = t_ivc_K * ratio ** (n_c - 1.0)
+    ln_ratio = log_s(grid.v_ivc / v_soi)  # ratio^n and ratio^(n-1) as exp(n ln ratio): power_s's bits
+    p_soi_bar = p_ivc_Pa * exp_s(n_c * ln_ratio) * 1e-5
+    t_soi = t_ivc_K * exp_s((n_c - 1.0) * ln_ratio)
     tau_deg = ignition_delay_deg(p_soi_bar, t_soi, s_p, cp.cetane) * delay_factor
     soc = soi_deg + tau_deg
     soc = min(max(soc, grid.theta0 + 1.0), grid.theta_end - 1.0)
@@ -209,79 +227,103 @@ def combustion_cycle(
 
     # --- premixed fraction [WPM80] and Wiebe durations ---
     phi = 1.0 / lam
-    beta = 1.0 - 0.926 * phi**0.37 / max(tau_ms, 0.05) ** 0.26
+    beta = 1.0 - 0.926 * power_s(phi, 0.37) / power_s(max(tau_ms, 0.05), 0.26)
     beta = min(max(beta, cp.beta_min), cp.beta_max)
     inj_deg = fuel_mg / cp.inj_rate_mg_ms * deg_per_s * 1e-3
     dth_d = cp.dtheta_d0_deg + cp.k_d_inj * inj_deg
     dth_p = cp.dtheta_p_deg
+    c_p, c_d, mp1, md1 = 1.0 / dth_p, 1.0 / dth_d, cp.m_p + 1.0, cp.m_d + 1.0
+    cut_p, cut_d = power_c(WIEBE_ARG_MAX / 6.9, 1.0 / mp1), power_c(WIEBE_ARG_MAX / 6.9, 1.0 / md1)
+    z_full = max(cut_p / c_p, cut_d / c_d)
 
+    # xb is 0 before SOC (z > 0 from i_s on) and constant from i_full on, where both terms are 1
     th = grid.theta
-    z = np.maximum(th - soc, 0.0)
-    xb = beta * (1.0 - np.exp(-6.9 * (z * (1.0 / dth_p)) ** (cp.m_p + 1.0))) + (1.0 - beta) * (
-        1.0 - np.exp(-6.9 * (z * (1.0 / dth_d)) ** (cp.m_d + 1.0))
-    )
+    n_grid = th.size
+    z_all = th - soc
+    i_s = _first(z_all > 0.0)
+    i_full = i_s + _first(z_all[i_s:] > z_full)
+    z = z_all[i_s:i_full]
+    n_p = int(np.count_nonzero(z * c_p <= cut_p))  # each term only up to its cut (z rises: a prefix)
+    n_d = int(np.count_nonzero(z * c_d <= cut_d))
+    e = exp(np.concatenate((_wiebe_arg(z[:n_p], c_p, mp1), _wiebe_arg(z[:n_d], c_d, md1))))
+    a_p = np.zeros(z.size)
+    a_d = np.zeros(z.size)
+    a_p[:n_p] = e[:n_p]
+    a_d[:n_d] = e[n_p:]
+    xb = np.zeros(n_grid)
+    xb[i_s:i_full] = beta * (1.0 - a_p) + (1.0 - beta) * (1.0 - a_d)
+    if i_full < n_grid:
+        xb[i_full:] = beta * 1.0 + (1.0 - beta) * 1.0
     xb_end = float(xb[-1])
-    if xb_end >= 0.5:
-        ca50 = float(np.interp(0.5, xb, th))
+    if xb_end >= 0.5:  # np.interp(0.5, xb, theta), written out (a numpy build may fuse its multiply-add)
+        j = _first(xb[1:] > 0.5)
+        if j == n_grid - 1 or xb[j] == 0.5:
+            ca50 = float(th[j])
+        else:
+            slope = (float(th[j + 1]) - float(th[j])) / (float(xb[j + 1]) - float(xb[j]))
+            ca50 = slope * (0.5 - float(xb[j])) + float(th[j])
     else:
         ca50 = grid.theta_end
 
     # --- efficiency ---
     gamma_l = cp.gamma0 - cp.gamma_lam / lam
-    eta_otto = 1.0 - grid.r_c ** (1.0 - gamma_l)
+    eta_otto = 1.0 - power_s(grid.r_c, 1.0 - gamma_l)
     e_c = eta_comb(lam, cp.lam_comb)
     f_phase = phasing_factor(cp, ca50)
     eta_ig = cp.kappa_ig * eta_otto * e_c * xb_end * f_phase
     w_ig = eta_ig * q_fuel
     imep_g_bar = w_ig / grid.v_d_cyl * 1e-5
 
-    # --- pressure trace (single zone, closed form) ---
+    # --- pressure trace (single zone, closed form), summed term after term ---
     g = grid.gamma
-    p0 = p_ivc_Pa * (grid.v_ivc / grid.v0) ** n_c
+    p0 = p_ivc_Pa * power_c(grid.v_ivc / grid.v0, n_c)
     q_eff = q_fuel * e_c * (1.0 - cp.f_ht_ptrace)
+    base = p0 * grid.v0_g
     dxb = np.empty_like(xb)
     dxb[0] = xb[0]
     np.subtract(xb[1:], xb[:-1], out=dxb[1:])
-    pvg = np.cumsum(grid.v_g1 * dxb)
-    pvg *= (g - 1.0) * q_eff
-    pvg += p0 * grid.v0**g
-    p = pvg / grid.v_g
+    p = np.cumsum(grid.v_g1 * dxb)
+    p *= (g - 1.0) * q_eff
+    p += base
+    p *= grid.inv_v_g
     p_max_bar = float(p.max()) * 1e-5
 
-    # --- thermal NO (burned zone, Zeldovich + Laplace freeze-out), from SOC on ---
+    # --- thermal NO (burned zone, Zeldovich + Laplace freeze-out), from SOC on; a parcel with dxb
+    # exactly 0 (after i_full) adds exactly 0, so the sum stops there ---
     nox_ppm = 0.0
     if m_f > 1e-9:
         i0 = max(int(soc - grid.theta0) - 1, 0)
-        ps = p[i0:]
-        dxs = dxb[i0:]
-        t_u = t_ivc_K * (ps * (1.0 / p_ivc_Pa)) ** ((n_c - 1.0) / n_c)
+        i_last = min(i_full, n_grid - 1)
+        i_lnp = min(i_last + 1, n_grid - 1)
+        ps = p[i0 : i_last + 1]
+        lnp = log(p[i0 : i_lnp + 1])  # ln p over the parcels and one beyond (the central differences)
+        ln_k_ru = log_c(6e16 * math.sqrt(nx.x_o2_b) * (0.79 * (1.0 - nx.x_o2_b))) - 0.5 * log_c(R_U * 1e6)
+        # (p / p_ivc)^((n-1)/n): T_u, isentropic from IVC
+        t_u = t_ivc_K * exp(((n_c - 1.0) / n_c) * (lnp[: ps.size] - log_s(p_ivc_Pa)))
         t_b = nx.t_b_ref_K + nx.k_tu * (t_u - nx.t_u_ref_K)
         if nx.k_dp != 0.0:
-            t_b = t_b + nx.k_dp * (ps - p0 * grid.v0**g / grid.v_g[i0:]) * 1e-5
-        t_b = np.minimum(np.maximum(t_b, 1200.0), 3300.0)
-        c_cm = ps / (R_U * 1e6) / t_b  # mol/cm^3
-        x_n2 = 0.79 * (1.0 - nx.x_o2_b)
-        dxdt = np.exp(-E_NO / t_b) * np.sqrt(c_cm / t_b)
-        dxdt *= 6e16 * math.sqrt(nx.x_o2_b) * x_n2
-        m_tot = m_air_kg + m_f
-        t_bulk = ps * grid.v[i0:] * (1.0 / (m_tot * R_AIR))
-        # cooling by isentropic expansion: dT/dt = T (g-1)/g dlnp/dt (only where p falls)
-        lnp = np.log(ps)
-        dlnp = np.empty_like(lnp)  # central differences (one-sided at the ends)
-        dlnp[1:-1] = lnp[2:] - lnp[:-2]
-        dlnp[1:-1] *= 0.5
+            t_b = t_b + nx.k_dp * (ps - base * grid.inv_v_g[i0 : i_last + 1]) * 1e-5
+        inv_t_b = 1.0 / np.minimum(np.maximum(t_b, 1200.0), 3300.0)
+        # 6e16 exp(-E/T_b) sqrt(c/T_b) [O2]^1/2 [N2] T_b, c = p / (R_U 1e6 T_b): the square root and the
+        # constants taken into the exponent (ln p is at hand)
+        a_no = exp(-E_NO * inv_t_b + 0.5 * lnp[: ps.size] + ln_k_ru)
+        t_bulk = ps * grid.v[i0 : i_last + 1] * (1.0 / ((m_air_kg + m_f) * R_AIR))
+        # cooling by isentropic expansion, dT/dt = T (g-1)/g dlnp/dt (only where p falls): central
+        # differences of ln p, one-sided at the ends of the range from i0
+        dlnp = np.empty(ps.size)
         dlnp[0] = lnp[1] - lnp[0]
-        dlnp[-1] = lnp[-1] - lnp[-2]
+        if i_last < n_grid - 1:  # lnp reaches one point beyond the last parcel
+            dlnp[1:] = (lnp[2:] - lnp[:-2]) * 0.5
+        else:
+            dlnp[1:-1] = (lnp[2:] - lnp[:-2]) * 0.5
+            dlnp[-1] = lnp[-1] - lnp[-2]
+        k_mix = nx.c_mix_1_s * (speed_rpm / 1500.0) * power_s(lam, nx.a_mix_lam)
         cool = np.maximum(-dlnp, 0.0) * ((g - 1.0) / g * deg_per_s / GRID_STEP_DEG)
-        cool += (nx.c_mix_1_s * (speed_rpm / 1500.0) * lam**nx.a_mix_lam) * np.maximum(
-            1.0 - t_bulk / t_b, 100.0 / t_b
-        )
-        # tau = T_b^2 / (E |dT/dt|), |dT/dt| = T_b * cool
-        x_no = dxdt * t_b / (E_NO * cool)
-        x_no = x_no / (1.0 + x_no * (1.0 / nx.x_no_eq))
-        # summed term after term (as the C twin does): a BLAS dot sums in an order that depends on the
-        # OpenBLAS kernel, which moved the plant's NOx, and everything identified from it, in the last bits
-        x_sum = float(np.cumsum(dxs * x_no)[-1])
+        cool += k_mix * np.maximum(1.0 - t_bulk * inv_t_b, 100.0 * inv_t_b)
+        # tau = T_b^2 / (E |dT/dt|), |dT/dt| = T_b cool; x = a / (E cool), capped at x_eq:
+        # x / (1 + x / x_eq) = a / (E cool + a / x_eq)
+        x_no = a_no / (E_NO * cool + a_no * (1.0 / nx.x_no_eq))
+        x_sum = float(np.cumsum(dxb[i0 : i_last + 1] * x_no)[-1])
         dilution = (1.0 + cp.afr_st / nx.phi_b) / (lam * cp.afr_st + 1.0)
         nox_ppm = nx.k_nox * 1e6 * x_sum * dilution
 

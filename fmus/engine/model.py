@@ -46,6 +46,7 @@ from typing import ParamSpec, TypeVar
 import numpy as np
 
 from fmu_common.signals import PLANT_INPUTS, SIGNALS
+from fmu_common.vec_math import exp_s
 
 from .airpath import R_A, AirPath
 from .combustion import combustion_cycle, fmep_bar, get_grid
@@ -301,7 +302,7 @@ class EngineModel:
         if advance:
             line = self._nox_delay + [nox_eng]
             x_in = line.pop(0)
-            a = math.exp(-dt / p.nox.tau_sensor_s)
+            a = exp_s(-dt / p.nox.tau_sensor_s)
             nox_lag = a * self._nox_lag + (1.0 - a) * x_in
         else:
             line = list(self._nox_delay)
@@ -450,7 +451,7 @@ def steady_state(
     guess = InitialConditions(
         p_man_kPa=min(max(params.p_amb_kPa + 1.2 * fuel * (n / 1500.0), 30.0), 450.0),
         p_exh_kPa=min(max(params.p_amb_kPa + 1.5 * fuel * (n / 1500.0), 30.0), 700.0),
-        turbo_speed_krpm=min(max(40.0 + 1.5 * fuel * (n / 1500.0) ** 0.5, 5.0), 240.0),
+        turbo_speed_krpm=min(max(40.0 + 1.5 * fuel * math.sqrt(n / 1500.0), 5.0), 240.0),
         vgt_pos_pct_open=min(max(float(vgt_pct_open), 0.0), 100.0),
         nox_sensor_ppm=0.0,
         fuel_mg=fuel,

@@ -84,7 +84,7 @@ class GeometryParams:
     @property
     def v_d_cyl_m3(self) -> float:
         """Displacement of one cylinder [m^3]."""
-        return math.pi / 4.0 * self.bore_m**2 * self.stroke_m
+        return math.pi / 4.0 * (self.bore_m * self.bore_m) * self.stroke_m
 
     @property
     def v_d_m3(self) -> float:

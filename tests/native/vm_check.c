@@ -11,15 +11,18 @@
  * -DVM_CHECK_LIBM, the largest distance in ulp to libm's (pow's over [1e-9, 1e9], where its own
  * error bound, |0.37 ln x| + 1 ulp, is below 9). One line per function:
  *   NAME HASH_ARRAY HASH_SCALAR ULP_TO_LIBM
+ * vm_check dump DIR writes instead, per function, DIR/NAME.f64: the first DUMP arguments and then
+ * their scalar results, raw doubles (fmu_common/vec_math.py, the Python twin, is compared with them)
  * Compile: cc -std=c99 -O2 -ffp-contract=off -fno-math-errno -I fmu_common/native vm_check.c [-lm]
  */
 #include <stdio.h>
 #include <stdlib.h>
+#include <string.h>
 
 #include "vec_math.h"
 #include "host_lib.h"
 
-enum { N = 1 << 20 };
+enum { N = 1 << 20, DUMP = 1 << 16 };
 static double X[N], Y[N], Z[N];
 static uint64_t rng_s = 88172645463325252ull;
 
@@ -85,7 +88,8 @@ static void fill(int f) {
 }
 
 int main(int argc, char **argv) {
-    if (argc > 1) set_x87_precision(atoi(argv[1]));
+    const char *dump = argc > 2 && strcmp(argv[1], "dump") == 0 ? argv[2] : NULL;
+    if (argc > 1 && !dump) set_x87_precision(atoi(argv[1]));
     static const char *name[] = {"exp", "log", "sin", "cos", "sigmoid", "tanh", "pow"};
     for (int f = 0; f < 7; f++) {
         fill(f);
@@ -102,6 +106,17 @@ int main(int argc, char **argv) {
             case 4: vec_sigmoid(X, Y, N); for (int i = 0; i < N; i++) Z[i] = vm_sigmoid(X[i]); break;
             case 5: vec_tanh(X, Y, N); for (int i = 0; i < N; i++) Z[i] = vm_tanh(X[i]); break;
             default: for (int i = 0; i < N; i++) Y[i] = Z[i] = vm_pow(X[i], 0.37); break;
+        }
+        if (dump) {
+            char path[4096];
+            snprintf(path, sizeof path, "%s/%s.f64", dump, name[f]);
+            FILE *fp = fopen(path, "wb");
+            if (!fp || fwrite(X, sizeof X[0], DUMP, fp) != DUMP || fwrite(Z, sizeof Z[0], DUMP, fp) != DUMP) {
+                fprintf(stderr, "vm_check: cannot write %s\n", path);
+                return 1;
+            }
+            fclose(fp);
+            continue;
         }
         double worst = 0.0;
 #ifdef VM_CHECK_LIBM
