@@ -36,6 +36,7 @@ import numpy as np
 import pandas as pd
 
 from fmu_common.signals import CONSTRAINTS
+from fmu_common.vec_math import power_s
 from fmus.engine import EngineParams, PlantVariation
 from fmus.engine.combustion import ignition_delay_deg
 
@@ -79,7 +80,7 @@ _ID_STATE = (60.0, 850.0, 6.9)  # p [bar], T [K], mean piston speed [m/s]
 
 def isa_pressure_kPa(altitude_m: float) -> float:
     """Ambient pressure of the International Standard Atmosphere at ``altitude_m``."""
-    return _ISA_P0_KPA * (1.0 - _ISA_K * altitude_m) ** _ISA_EXP
+    return _ISA_P0_KPA * power_s(1.0 - _ISA_K * altitude_m, _ISA_EXP)  # vec_math: the same bits on every platform
 
 
 def delay_factor_of_cetane(cetane: float) -> float:
