@@ -23,6 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from fmu_common.vec_math import power_s
+
 from .metrics import one_step, simulate
 from .svm import ChebLpvProblem, LpvProblem, SvmLpvModel
 
@@ -67,6 +69,22 @@ def validation_cost(model: Any, segments: Sequence[tuple[np.ndarray, np.ndarray]
     return J if math.isfinite(J) and J < J_FAIL else J_FAIL
 
 
+#: The grid every log10 hyper-parameter is rounded to before use (1e-4 of a decade: 0.023 % in the value).
+#: The sampler (optuna's TPE) is not machine-independent by itself: its draws go through numpy's SIMD exp
+#: and log and scipy's special functions (last bits), and it sorts its observations with numpy's default
+#: argsort, whose order of equal keys follows the SIMD dispatch (x86-simd-sort on AVX2/AVX-512): with an
+#: integer parameter among them, the search took another path after its first TPE trial when numpy ran
+#: without AVX2. So the sampler sees only real-valued parameters (no equal observations), and the values
+#: used are rounded to this grid, where a last-bit difference of a draw vanishes; 10^x is vec_math's
+#: (libm's pow differs by platform).
+LOG10_STEP = 1e-4
+
+
+def on_grid(x: float, low: float) -> float:
+    """x rounded to the grid low + k LOG10_STEP (the same float on every machine for nearby x)."""
+    return low + round((x - low) / LOG10_STEP) * LOG10_STEP
+
+
 def optimize_hyperparameters(
     problem: LpvProblem | ChebLpvProblem,
     validation: Sequence[tuple[np.ndarray, np.ndarray]],
@@ -106,18 +124,25 @@ def optimize_hyperparameters(
 
     cheb = getattr(problem, "basis", "rbf") == "chebyshev"
 
+    def decade(trial: Any, name: str, bounds: tuple[float, float]) -> float:
+        """10^x of a log10 hyper-parameter drawn by the sampler, x rounded to a grid of LOG10_STEP."""
+        return power_s(10.0, on_grid(trial.suggest_float(name, *bounds), bounds[0]))
+
     def params_of(trial: Any) -> tuple[list[float], dict[str, Any]]:
         """(γ, the kernel's shape as keywords of ``problem.fit``)."""
         if per_state_gamma:
-            g = [10.0 ** trial.suggest_float(f"log10_gamma_{i}", *log10_gamma) for i in range(3)]
+            g = [decade(trial, f"log10_gamma_{i}", log10_gamma) for i in range(3)]
         else:
-            g = [10.0 ** trial.suggest_float("log10_gamma", *log10_gamma)] * 3
+            g = [decade(trial, "log10_gamma", log10_gamma)] * 3
         if cheb:
-            deg = trial.suggest_int("degree", 1, problem.max_degree)
+            # the degree drawn as a real number and rounded: equal values among the sampler's observations
+            # of an integer parameter are sorted in an order numpy's SIMD dispatch decides (see LOG10_STEP)
+            deg = min(max(math.floor(trial.suggest_float("degree_real", 0.5, problem.max_degree + 0.5) + 0.5), 1),
+                      problem.max_degree)
             if log10_decay[1] <= log10_decay[0]:  # a fixed decay: not a dimension of the search
-                return g, {"degree": deg, "decay": 10.0 ** log10_decay[0]}
-            return g, {"degree": deg, "decay": 10.0 ** trial.suggest_float("log10_decay", *log10_decay)}
-        return g, {"sigma": 10.0 ** trial.suggest_float("log10_sigma", *log10_sigma)}
+                return g, {"degree": deg, "decay": power_s(10.0, log10_decay[0])}
+            return g, {"degree": deg, "decay": decade(trial, "log10_decay", log10_decay)}
+        return g, {"sigma": decade(trial, "log10_sigma", log10_sigma)}
 
     def f(trial: Any) -> float:
         nonlocal best
