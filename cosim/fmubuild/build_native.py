@@ -334,10 +334,18 @@ def build_description(name: str, sources: list[str]) -> str:
 """
 
 
-def _compile(cmd: list[str], what: str) -> None:
-    res = subprocess.run(cmd, capture_output=True, text=True)
-    if res.returncode != 0:
-        raise RuntimeError(f"compiling {what} failed:\n{' '.join(cmd)}\n{res.stderr}")
+def _compile(jobs: list[tuple[list[str], str]]) -> None:
+    """Run the compiler commands ``(cmd, what)`` at once (one per target: independent), then report
+    the first that failed."""
+    procs = [(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), cmd, what)
+             for cmd, what in jobs]
+    failed = []
+    for p, cmd, what in procs:
+        _, err = p.communicate()
+        if p.returncode != 0:
+            failed.append(f"compiling {what} failed:\n{' '.join(cmd)}\n{err}")
+    if failed:
+        raise RuntimeError(failed[0])
 
 
 _NOTED: list[str] = []  #: the missing cross-compiler is noted once per process
@@ -435,13 +443,15 @@ def build_native_fmu(spec: NativeSpec, twin: Twin, dest: Path, force: bool = Fal
                 (t / n).parent.mkdir(parents=True, exist_ok=True)
                 (t / n).write_text(text)
             srcs = [str(t / s) for s in sources]
-            _compile([cc, *CFLAGS, "-o", str(t / f"{spec.name}.so"), *srcs, "-lm"], f"{spec.name}.fmu (linux64)")
+            jobs = [([cc, *CFLAGS, "-o", str(t / f"{spec.name}.so"), *srcs, "-lm"], f"{spec.name}.fmu (linux64)")]
             if mingw:
-                _compile([mingw, *WIN_CFLAGS, "-o", str(t / f"{spec.name}.dll"), *srcs], f"{spec.name}.fmu (win64)")
+                jobs.append(([mingw, *WIN_CFLAGS, "-o", str(t / f"{spec.name}.dll"), *srcs],
+                             f"{spec.name}.fmu (win64)"))
             if arm:
                 (t / "aarch64").mkdir()
-                _compile([arm, *CFLAGS, "-o", str(t / "aarch64" / f"{spec.name}.so"), *srcs],
-                         f"{out.name} (aarch64-linux)")
+                jobs.append(([arm, *CFLAGS, "-o", str(t / "aarch64" / f"{spec.name}.so"), *srcs],
+                             f"{out.name} (aarch64-linux)"))
+            _compile(jobs)
             tmp_out = out.with_suffix(".tmp")
             with zipfile.ZipFile(tmp_out, "w", zipfile.ZIP_DEFLATED) as z:
                 z.writestr("modelDescription.xml", _model_description(md, spec, guid, sources) if fmi_version == 2
