@@ -221,15 +221,11 @@ def test_benchmark_random_steps_equal_the_python_bm(natives, project_fmus, param
 
 SPEEDS = (1000.0, 1500.0, 2000.0, 2400.0)
 CONTROLLERS = ("BenchmarkECU", "LinearMPC", "LpvMPC", "ImitationMPC")
-#: The LPV-MPC's SQP amplifies a last-bit change of one measurement: it stops at the first iterate
-#: that passes its first-order test (controllers_fmu.mpc.KKT_TOL), and whether iterate j or j+1 is
-#: the first can flip with one ulp of torque_Nm, where the two lie up to ~1e-4 mg apart in a flat
-#: cost valley with costs equal to ~1e-10 (measured on the cores, two LpvMpc fed one all-Python
-#: 300-cycle loop, one with torque_Nm moved by one ulp: fuel_mg apart by up to 7e-5 at 1000 rpm;
-#: 1.5e-7 with the step-length stop it had before). So no plant that differs from the Python one
-#: in the last bit can hold an LPV-MPC loop to 1e-9; those loops are held to this bound, and the
-#: plant's own equality is checked in the other controllers' loops.
-LOOP_TOL = {"LpvMPC": 2e-4}
+#: The plants are equal bit for bit, so every loop through the native plant is the all-Python loop, bit
+#: for bit, the LPV-MPC's too. (Before the Python plant computed its exp/log with vec_math's functions it
+#: differed from the C in the last bits, and the LPV-MPC's SQP, whose stop at the first iterate inside its
+#: KKT tolerance can flip with one ulp of torque_Nm, turned that into up to 7e-5 mg of fuel: its loops were
+#: held to 2e-4 then.) The native BM against the Python BM is held to TOL.
 
 
 def _loop(ctrl, plant, speed, cycles, seed=21):
@@ -266,39 +262,26 @@ def _closed_loops(natives, project_fmus, cycles, speeds, controllers):
     return worst
 
 
+def _bad(worst: dict) -> dict:
+    """The loops that differ: the native plant's at all, the native BM's beyond TOL."""
+    return {k: v for k, v in worst.items() if v[0] > (TOL if k[0] == "BenchmarkECUNative" else 0.0)}
+
+
 def test_closed_loops_equal_the_python_twins(natives, project_fmus):
     """300-cycle closed loops at 1000/1500/2000/2400 rpm and on the transient speed scenario: the
-    native plant in the loop of each controller, and the native BM with the Python plant, give
-    every plant output and every command within 1e-9 of the all-Python loop (the LPV-MPC's loops
-    within LOOP_TOL: see there)."""
+    native plant in the loop of each controller gives every plant output and every command of the
+    all-Python loop bit for bit; the native BM with the Python plant, within 1e-9."""
     worst = _closed_loops(natives, project_fmus, 300, (*SPEEDS, "transient"), CONTROLLERS)
-    bad = {k: v for k, v in worst.items() if v[0] > LOOP_TOL.get(k[0], TOL)}
-    assert not bad, bad
+    assert not _bad(worst), _bad(worst)
 
 
 @pytest.mark.slow
 def test_closed_loops_equal_the_python_twins_long(natives, project_fmus):
-    """The 10 000-cycle loops: every loop without the LPV-MPC within 1e-9. The LPV-MPC's loops are
-    not held to a bound: its SQP amplifies the last-bit differences of the plant (see LOOP_TOL) and
-    over 10 000 cycles a different local solution where the NOx limit binds can part the loops for
-    a while (measured at 1000 rpm: cost 1074 against 1060 at cycle 1512, fuel 8.6e-4 apart at
-    cycle 5067); they are checked for the same solver_status on all but 1 % of the cycles and a
-    median difference of fuel_mg below LOOP_TOL (the loops rejoin)."""
+    """The 10 000-cycle loops: the native plant's bit for bit, the native BM's within 1e-9."""
     worst = _closed_loops(natives, project_fmus, 10_000, (*SPEEDS, "transient"), CONTROLLERS)
     for k, v in worst.items():
         print(f"10000-cycle loop {k}: worst difference {v[0]:.3g} ({v[1]})")
-    bad = {k: v for k, v in worst.items() if k[0] != "LpvMPC" and v[0] > TOL}
-    assert not bad, bad
-    for speed in (*SPEEDS, "transient"):
-        a = _loop(project_fmus["LpvMPC"], natives["EnginePlantNative"], speed, 10_000)
-        b = _loop(project_fmus["LpvMPC"], project_fmus["EnginePlant"], speed, 10_000)
-        # the KKT stop's last-bit amplification (see LOOP_TOL) can flip a status where the loops part
-        # for a while (measured: 46 of 10 000 cycles at 1000 rpm): at most 1 % of the cycles
-        assert (a["ctrl.solver_status"] != b["ctrl.solver_status"]).mean() <= 0.01, speed
-        x, y = a["ctrl.fuel_mg"].to_numpy(), b["ctrl.fuel_mg"].to_numpy()
-        d = np.abs(x - y) / np.maximum(1.0, np.abs(y))
-        print(f"10000-cycle LPV-MPC loop {speed}: fuel_mg median difference {np.median(d):.3g}, max {d.max():.3g}")
-        assert np.median(d) < LOOP_TOL["LpvMPC"], (speed, np.median(d))
+    assert not _bad(worst), _bad(worst)
 
 
 def _noise_residuals(path, seed, n=2000):
