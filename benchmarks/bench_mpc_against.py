@@ -9,7 +9,8 @@ generated once, then both cores (``LpvMpc`` with the default ``MpcConfig`` on th
 comes from ``git archive`` into a temporary folder; each timing runs in its own Python process with
 only that tree on the path, the two alternating ``--rounds`` times (a shared machine's load drifts).
 Printed per process: median, p99, p99.9, max wall time of ``step`` [us] (``bench_speed.time_core`` of
-that tree), thread CPU time beside it, QPs per cycle and status counts (an untimed second pass).
+that tree), thread CPU time beside it, QPs per cycle and status counts (an untimed second pass), and
+where the tree has the inward start's screen (``LpvMpc.screened``), the starts it skipped.
 """
 
 from __future__ import annotations
@@ -47,6 +48,8 @@ def _time_tree(tree: str, rows_path: str, out: str) -> None:
     st = np.array([d["solver_status"] for d in dg])
     res.update(qps_mean=float(its.mean()), qps_max=float(its.max()), cycles=len(ms),
                status_counts={str(int(s)): int((st == s).sum()) for s in np.unique(st)})
+    # inward second starts that the screen skipped (a tree without the screen has no count)
+    res["screened"] = getattr(ctrl, "screened", None)
     Path(out).write_text(json.dumps(res))
 
 
@@ -102,7 +105,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"  round {r + 1} {name:>20}: wall median {w['median']:7.2f} p99 {w['p99']:7.2f} p99.9 "
                       f"{w['p99.9']:7.2f} max {w['max']:8.1f} us | cpu median {c['median']:7.2f} p99.9 "
                       f"{c['p99.9']:7.2f} | QPs/cycle {res['qps_mean']:.2f} (max {res['qps_max']:.0f}) | "
-                      f"status {res['status_counts']}")
+                      f"status {res['status_counts']}"
+                      + ("" if res.get("screened") is None else f" | inward starts screened {res['screened']}"))
     print(f"load average at end {os.getloadavg()[0]:.2f}")
     if args.json:
         args.json.write_text(json.dumps({"rev": rev_sha, "cycles": args.cycles, "results": results}, indent=1))

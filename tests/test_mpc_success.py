@@ -25,6 +25,7 @@ from controllers_fmu.base import Measurement
 from controllers_fmu.lpv import SvmLpvModel
 from controllers_fmu.mpc import LpvMpc, MpcConfig
 from controllers_fmu.mpc.config import KKT_TOL, STATUS_DOC, STATUS_MAX_ITER, STATUS_OK
+from controllers_fmu.mpc.controller import _Run
 from controllers_fmu.mpc.exact import ExactLpvMpc
 from controllers_fmu.mpc.problem import ocp_cost
 
@@ -263,3 +264,72 @@ def test_the_applied_move_is_the_cheapest_evaluated_iterate(model):
         if j > low + 1e-9 * (1.0 + abs(low)):  # the tolerances of the merit test and of the second start
             above.append(((j - low) / abs(low), int(cmd.diagnostics["solver_status"])))
     assert not above, above
+
+
+class _Unscreened(LpvMpc):
+    """LpvMpc whose inward second start always runs; records the screen's verdict on each and whether
+    that start's run gave the applied move."""
+
+    def __init__(self, *a, **k) -> None:
+        super().__init__(*a, **k)
+        self.verdicts: list[tuple[bool, bool]] = []  # (screen would run it, it won)
+
+    def _inward_may_gain(self, run, start) -> bool:
+        self._verdict = super()._inward_may_gain(run, start)
+        return True
+
+    def _globalise(self, run, x0l, tref, upl, tm):
+        self._verdict = None
+        kept, iters = super()._globalise(run, x0l, tref, upl, tm)
+        if self._verdict is not None:
+            self.verdicts.append((self._verdict, kept is not run))
+        return kept, iters
+
+
+def test_the_inward_screen_skips_no_start_that_wins(model):
+    """The inward second start (inputs on a bound only) runs only where the first run's Newton model
+    says the segment to it can dip below the move's cost (``LpvMpc._inward_may_gain``). On fresh
+    problems whose NOx limit is loose (the limit 800 ppm, the NOx estimate pulling down, so that most
+    moves end on bounds with no NOx row active) every inward start is run anyway: none that the screen
+    skips may win, and the screened controller applies the same move as the unscreened one. Measured
+    (issue 30): on 3000 such problems the screen skipped 377 of the 378 inward starts, on the 100 000
+    bench_speed cycles all 99 979; no start won, skipped or run, in either."""
+    cfg0 = MpcConfig()
+    verdicts = []
+    for x, up, ref, d, _nox in random_problems(300, 77, cfg0):
+        d = np.array([d[0], 0.0, -abs(d[2])])
+        cfg = dataclasses.replace(cfg0, nox_max_ppm=800.0)
+        probe_ctrl = _Unscreened(model, cfg)
+        probe_ctrl.u_prev, probe_ctrl.d = np.array(up, dtype=float), d.copy()
+        m = Measurement(float(ref), float(x[0]), float(x[1]), float(x[2]), 1500.0)
+        ref_cmd = probe_ctrl.step(m)
+        verdicts += probe_ctrl.verdicts
+        np.testing.assert_array_equal(fresh_step(model, cfg, x, up, ref, d).u, ref_cmd.u)
+    assert len(verdicts) >= 20  # enough inward starts to mean something
+    assert not [v for v in verdicts if not v[0] and v[1]], verdicts  # a skipped start that would have won
+    assert sum(not v[0] for v in verdicts) >= 0.9 * len(verdicts)  # the screen does skip (its point)
+
+
+def test_the_inward_screen_runs_the_start_where_the_newton_model_dips(model):
+    """The screen's rule on a move on the SOI upper bound: with a positive bound multiplier and positive
+    curvature it skips the start; with negative curvature in the SOI that turns the model down before the
+    start, or without a second-order term, it runs it."""
+    ctrl = LpvMpc(model, MpcConfig())
+    run = _Run()
+    run.z = [40.0, 11.0, 85.0, 0.0]
+    start = [40.0, 11.0 - 0.1 * 13.0, 85.0]
+    h = [2.0, 0.0, 0.0, 0.0, 4.0, 0.0, 0.0, 0.0, 2.0]
+    # gradient h u + f = (0, -10, 0): the cost falls towards the SOI bound (multiplier 10)
+    f3 = [-h[0] * 40.0, -10.0 - h[4] * 11.0, -h[8] * 85.0]
+    run.lin = (h, f3, None)
+    run.dh = [0.0] * 9
+    assert not ctrl._inward_may_gain(run, start)  # a = 13, b = 3.38 > 0
+    run.dh = [0.0, 0.0, 0.0, 0.0, -30.0, 0.0, 0.0, 0.0, 0.0]  # b = (4 - 30) 1.69 / 2 = -22: a + b < 0
+    assert ctrl._inward_may_gain(run, start)
+    run.lin = (h, f3, [0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0])  # H holds a term: taken out first
+    run.dh = [0.0, 0.0, 0.0, 0.0, -14.0, 0.0, 0.0, 0.0, 0.0]  # (4 - 1 - 14) 1.69 / 2 = -9.3: a + b > 0
+    assert not ctrl._inward_may_gain(run, start)
+    run.dh = [0.0, 0.0, 0.0, 0.0, -20.0, 0.0, 0.0, 0.0, 0.0]  # (4 - 1 - 20) 1.69 / 2 = -14.4: a + b < 0
+    assert ctrl._inward_may_gain(run, start)
+    run.dh, ctrl._dh_lag = None, None  # no second-order term yet: no model, the start runs
+    assert ctrl._inward_may_gain(run, start)

@@ -58,7 +58,9 @@ NLP can have another local minimum. One more run starts from
 and that corner with the inputs on a bound flipped too; bounds only: the inputs
 on a bound moved ``SECOND_START_INWARD`` of their span into the box, a run that
 stops when its first QP steps back onto the same bounds), and the move with the
-lower true cost is applied with its own run's status. Status 0 means a verified
+lower true cost is applied with its own run's status. The inward start runs only where the
+first run's own Newton model says the segment to it can dip below the move's cost
+(:meth:`LpvMpc._inward_may_gain`; skipped, it costs nothing). Status 0 means a verified
 local optimum (the best of the runs), not a certified global one.
 
 ``Command.diagnostics`` (per cycle): ``solve_time_ms`` wall time of the whole
@@ -122,7 +124,7 @@ def _from_plain(v: Any) -> Any:
 class _Run:
     """Outcome of one SQP run of :meth:`LpvMpc._run` (plain attributes)."""
 
-    __slots__ = ("status", "z", "cost", "plan", "iters", "dh", "nox_active", "box_active")
+    __slots__ = ("status", "z", "cost", "plan", "iters", "dh", "nox_active", "box_active", "lin")
 
     def __init__(self) -> None:
         self.status = STATUS_OK
@@ -134,19 +136,22 @@ class _Run:
         self.dh: list[float] | None = None  #: last fresh second-order Hessian term
         self.nox_active = False  #: a NOx limit (upper or lower) or the slack active at the applied move
         self.box_active: tuple[int, ...] = ()  #: -1 / +1 per input: on its lower / upper bound, else 0
+        #: (H, f, corr) of the QP expansion at the applied move (corr: the second-order term H holds, or None)
+        self.lin: tuple[list[float], list[float], list[float] | None] | None = None
 
 
 class _Loop:
     """Bookkeeping of one run's iteration."""
 
-    __slots__ = ("best_pt", "best_merit", "best_s", "best_plan", "n_back", "soc_done", "base", "lam_rows",
-                 "fixed", "at_best")
+    __slots__ = ("best_pt", "best_merit", "best_s", "best_plan", "best_lin", "n_back", "soc_done", "base",
+                 "lam_rows", "fixed", "at_best")
 
     def __init__(self) -> None:
         self.best_pt: list[float] | None = None  #: best accepted iterate (lowest true cost)
         self.best_merit = math.inf  #: its true cost
         self.best_s = 0.0  #: its slack
         self.best_plan: tuple[Any, ...] | None = None  #: its predicted-plan data
+        self.best_lin: tuple[Any, ...] | None = None  #: its QP expansion (see ``_Run.lin``)
         self.n_back = 0  #: merit rejections so far
         self.soc_done = False  #: a second-order correction was tried since the last accepted iterate
         self.base: tuple[Any, ...] | None = None  #: QP data of the last solved QP (for the correction)
@@ -218,6 +223,7 @@ class LpvMpc:
         self._x_last: list[float] | None = None
         self._plan_raw: tuple[Any, ...] | None = None
         self._dh_lag: list[float] | None = None  # last second-order Hessian term (see step)
+        self.screened = 0  #: inward second starts skipped by :meth:`_inward_may_gain` since the reset
 
     #: The attributes that make up the controller's internal state between cycles.
     _STATE = ("u_prev", "d", "_x_last", "_plan_raw", "_dh_lag")
@@ -361,12 +367,47 @@ class LpvMpc:
             return run, iters
         screen = None if run.nox_active else run.box_active
         for start in self._second_starts(run):
+            if screen is not None and not self._inward_may_gain(run, start):
+                self.screened += 1
+                continue
             run2 = self._run(x0l, tref, upl, start, False, tm, screen)
             iters += run2.iters
             if run2.z is not None and run2.status <= STATUS_PARTIAL and \
                     run2.cost < run.cost - 1e-9 * (1.0 + abs(run.cost)):
                 run = run2
         return run, iters
+
+    def _inward_may_gain(self, run: _Run, start: list[float]) -> bool:
+        """Screen of the inward start (inputs on a bound only): False where the first run's own Newton
+        model says the segment from its move z to the start rises all the way.
+
+        The model is the first run's expansion at z (its true gradient g there) with the exact Hessian
+        H_GN + Delta (Delta the run's last fresh second-order term, else the lagged one of the last cycle;
+        H_GN the Gauss-Newton part: the QP's H less the term it holds). Along z + t (start - z), t in [0, 1],
+        it predicts J(z) + a t + b t^2, a = g'(start - z), b = (start - z)'(H_GN + Delta)(start - z) / 2:
+        no point of the segment below J(z) when a > 0 and a + b > 0 (the bound's multipliers push onto
+        the bound and no negative curvature turns the cost down before the start). A cheaper basin just
+        inside the bound, the inward start's reason, shows in that model as a + b <= 0. True (run it)
+        where the model is missing (no second-order term yet) or not finite."""
+        dh = run.dh if run.dh is not None else self._dh_lag
+        if dh is None or run.lin is None or run.z is None:
+            return True
+        h, f3, corr = run.lin
+        u = run.z
+        v = [start[0] - u[0], start[1] - u[1], start[2] - u[2]]
+        a = b = 0.0
+        for k in range(3):
+            r = 3 * k
+            g = h[r] * u[0] + h[r + 1] * u[1] + h[r + 2] * u[2] + f3[k]
+            if corr is None:
+                hv = (h[r] + dh[r]) * v[0] + (h[r + 1] + dh[r + 1]) * v[1] + (h[r + 2] + dh[r + 2]) * v[2]
+            else:
+                hv = ((h[r] - corr[r] + dh[r]) * v[0] + (h[r + 1] - corr[r + 1] + dh[r + 1]) * v[1]
+                      + (h[r + 2] - corr[r + 2] + dh[r + 2]) * v[2])
+            a += g * v[k]
+            b += hv * v[k]
+        b *= 0.5
+        return not (a > 0.0 and a + b > 0.0)
 
     def _command(self, run: _Run, x0l: list[float], iters: int, t0: int, tm: list[int]) -> Command:
         """Apply the kept run's move (the previous move, clipped to the box, when it has none),
@@ -468,8 +509,8 @@ class LpvMpc:
             # the lagged second-order term goes into this QP; a fresh one is computed below, at u_j
             corr = self._dh_lag if newton and not fresh and gl is not None else None
             want_ds = fresh and hs is not None and gl is not None  # the Newton terms need D_i
-            xs, ds, h, f3, const, rows, an, mj, sj, _used = sqp.linearise(vl, gl, x0l, ujl, dl, tref, upl, corr,
-                                                                          want_ds)
+            xs, ds, h, f3, const, rows, an, mj, sj, used = sqp.linearise(vl, gl, x0l, ujl, dl, tref, upl, corr,
+                                                                         want_ds)
             if sqp_like:
                 u_next = self._reject_step(lp, run, ujl, xs, mj, sj, tb, tm)
                 if u_next is not None:
@@ -481,6 +522,7 @@ class LpvMpc:
                 lp.best_pt, lp.best_merit, lp.best_s = ujl, mj, sj
             if lp.at_best:
                 lp.best_plan = (vl, gl, x0l, ujl, dl, [0.0, 0.0, 0.0])
+                lp.best_lin = (h, f3, corr if used else None)
             if method == "frozen":
                 if lp.fixed:
                     status = STATUS_FIXED_POINT
@@ -528,7 +570,7 @@ class LpvMpc:
         if status == STATUS_HOLD or lp.best_pt is None:
             return run  # nothing applied from this run: the previous move is held
         u = lp.best_pt
-        run.z, run.cost, run.plan = [*u, lp.best_s], lp.best_merit, lp.best_plan
+        run.z, run.cost, run.plan, run.lin = [*u, lp.best_s], lp.best_merit, lp.best_plan, lp.best_lin
         lo, hi = self._lo_act, self._hi_act
         run.box_active = tuple(-1 if u[k] <= lo[k] else (1 if u[k] >= hi[k] else 0) for k in range(3))
         run.nox_active = lp.best_s > 1e-9 or (lp.lam_rows is not None and any(lp.lam_rows))

@@ -305,6 +305,7 @@ typedef struct {
     double h[9], f3[3];
     double alo[4 * NMAX], ahi[4 * NMAX], an[NMAX];
     double merit, slack;
+    int corr_used; /* the second-order term corr is in h (linearise's "corr applied") */
 } Lin;
 
 /* add_hessian_term: 1 when added */
@@ -415,7 +416,7 @@ static void linearise(const Mpc *m, const Eval *ev, const double x0[3], const do
     const double hh[9] = {h00, h01, h02, h01, h11, h12, h02, h12, h22};
     memcpy(L->h, hh, sizeof hh);
     L->f3[0] = q0, L->f3[1] = q1, L->f3[2] = q2;
-    if (corr) add_hessian_term(L->h, L->f3, corr, u0);
+    L->corr_used = corr ? add_hessian_term(L->h, L->f3, corr, u0) : 0;
     L->merit = jm;
     L->slack = viol;
 }
@@ -464,12 +465,18 @@ static int solve_qp(Mpc *m, double z[4], double *lam_rows, int *has_lam) {
 typedef struct {
     int status, has_z, iters, has_dh, nox_active, box_active[3];
     double z[4], cost, dh[9];
+    /* _Run.lin: the QP expansion (H, f, the second-order term H holds) at the applied move */
+    int has_lin, lin_has_c;
+    double lin_h[9], lin_f3[3], lin_c[9];
 } Run;
 
 typedef struct {
     int has_best, n_back, soc_done, has_base, has_lam, fixed;
     int at_best; /* the current iterate is the best point (see _Loop.at_best) */
     double best_pt[3], best_merit, best_s;
+    /* _Loop.best_lin: the best point's QP expansion */
+    int has_best_lin, best_has_c;
+    double best_h[9], best_f3[3], best_c[9];
     /* the last solved QP (for the second-order correction) */
     double bh[9], bf3[3], balo[4 * NMAX], bahi[4 * NMAX], ban[NMAX];
     double lam_rows[2 * NMAX];
@@ -673,6 +680,7 @@ static void run_sqp(Mpc *m, Work *w, const double x0[3], double tref, const doub
     run->cost = NAN;
     lp->has_best = lp->n_back = lp->soc_done = lp->has_base = lp->has_lam = lp->fixed = 0;
     lp->at_best = 1;
+    lp->has_best_lin = lp->best_has_c = 0;
     lp->best_merit = INFINITY;
     lp->best_s = 0.0;
     int status = MPC_MAX_ITER;
@@ -708,6 +716,13 @@ static void run_sqp(Mpc *m, Work *w, const double x0[3], double tref, const doub
             lp->has_best = 1;
         }
         lp->has_best = 1;
+        if (lp->at_best) {
+            memcpy(lp->best_h, L->h, sizeof lp->best_h);
+            memcpy(lp->best_f3, L->f3, sizeof lp->best_f3);
+            lp->best_has_c = L->corr_used;
+            if (L->corr_used) memcpy(lp->best_c, corr, sizeof lp->best_c);
+            lp->has_best_lin = 1;
+        }
         if (method == MPC_FROZEN) {
             if (lp->fixed) {
                 status = MPC_FIXED_POINT;
@@ -765,6 +780,11 @@ static void run_sqp(Mpc *m, Work *w, const double x0[3], double tref, const doub
     run->z[3] = lp->best_s;
     run->cost = lp->best_merit;
     run->has_z = 1;
+    run->has_lin = lp->has_best_lin;
+    run->lin_has_c = lp->best_has_c;
+    memcpy(run->lin_h, lp->best_h, sizeof run->lin_h);
+    memcpy(run->lin_f3, lp->best_f3, sizeof run->lin_f3);
+    memcpy(run->lin_c, lp->best_c, sizeof run->lin_c);
     for (int k = 0; k < 3; k++) run->box_active[k] = u[k] <= m->lo_act[k] ? -1 : (u[k] >= m->hi_act[k] ? 1 : 0);
     int any = 0;
     if (lp->has_lam)
@@ -789,6 +809,29 @@ static int second_starts(const Mpc *m, const Run *run, double starts[2][3]) {
     return 2;
 }
 
+/* LpvMpc._inward_may_gain: 0 where the first run's Newton model rises all the way to the inward start */
+static int inward_may_gain(const Mpc *m, const Run *run, const double start[3]) {
+    const double *dh = run->has_dh ? run->dh : (m->has_dh_lag ? m->dh_lag : NULL);
+    if (dh == NULL || !run->has_lin || !run->has_z) return 1;
+    const double *h = run->lin_h, *f3 = run->lin_f3, *c = run->lin_c, *u = run->z;
+    const double v[3] = {start[0] - u[0], start[1] - u[1], start[2] - u[2]};
+    double a = 0.0, b = 0.0;
+    for (int k = 0; k < 3; k++) {
+        const int r = 3 * k;
+        const double g = h[r] * u[0] + h[r + 1] * u[1] + h[r + 2] * u[2] + f3[k];
+        double hv;
+        if (!run->lin_has_c)
+            hv = (h[r] + dh[r]) * v[0] + (h[r + 1] + dh[r + 1]) * v[1] + (h[r + 2] + dh[r + 2]) * v[2];
+        else
+            hv = (h[r] - c[r] + dh[r]) * v[0] + (h[r + 1] - c[r + 1] + dh[r + 1]) * v[1]
+                 + (h[r + 2] - c[r + 2] + dh[r + 2]) * v[2];
+        a += g * v[k];
+        b += hv * v[k];
+    }
+    b *= 0.5;
+    return !(a > 0.0 && a + b > 0.0);
+}
+
 /* LpvMpc._globalise: the run kept in *run; returns the QP iterations of all runs */
 static int globalise(Mpc *m, Work *w, Run *run, const double x0[3], double tref, const double up[3]) {
     int iters = run->iters;
@@ -800,6 +843,7 @@ static int globalise(Mpc *m, Work *w, Run *run, const double x0[3], double tref,
     double starts[2][3];
     const int ns = second_starts(m, run, starts);
     for (int s = 0; s < ns; s++) {
+        if (scr != NULL && !inward_may_gain(m, run, starts[s])) continue;
         Run run2;
         run_sqp(m, w, x0, tref, up, starts[s], 0, scr, &run2);
         iters += run2.iters;
