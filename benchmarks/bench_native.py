@@ -29,6 +29,8 @@ in one run.
    LinearMPCNative, ImitationMPCNative) over the first N cycles, counted by valgrind's callgrind around
    each step in the same C loop: median, mean, p99.9 and worst per cycle. A count does not depend on the
    machine's load; it does depend on the instruction set the own math dispatches to (AVX2 or scalar).
+   With it, the LPV-MPC's worst case per cycle as a bound (:func:`lpv_worst_case`): the caps' most model
+   evaluations and QPs a cycle times the most instructions one costs on these cycles.
 
 Each native figure is printed with its ratio to the Python twin measured in the same run.
 ``--check`` exits 1 when a target is missed: EnginePlantNative core <= 2 us per cycle (median, C
@@ -192,23 +194,73 @@ def count_c_core(fmu: Path, rows: np.ndarray, work: Path) -> dict[str, float]:
     if len(x) != len(rows):
         raise RuntimeError(f"{fmu.stem}: {len(x)} callgrind dumps for {len(rows)} steps")
     return {"median": float(np.median(x)), "mean": float(x.mean()), "p99.9": float(np.percentile(x, 99.9)),
-            "max": float(x.max()), "worst_cycle": int(np.argmax(x)), "cycles": int(len(x))}
+            "max": float(x.max()), "worst_cycle": int(np.argmax(x)), "cycles": int(len(x)), "per_cycle": x.tolist()}
 
 
-def time_c_core(fmu: Path, rows: np.ndarray, work: Path, passes: int = 5) -> dict[str, float]:
+def lpv_worst_case(counts: np.ndarray, cin: np.ndarray, ns_per_instruction: float) -> dict[str, float]:
+    """The LPV-MPC's worst case per cycle as a bound: the caps' most model evaluations and QPs in a cycle
+    times the most instructions one costs on these cycles.
+
+    The caps (``LpvMpc._run`` and ``_globalise``, the same in ``mpc_core.c``): at most three SQP runs a
+    cycle (the first and at most two second starts), each with at most ``max_iterations + 1`` QPs (the cap
+    and one second-order correction) and ``max_iterations + 5`` model evaluations (the first, one per QP
+    and at most four merit rejections). The unit costs come from the callgrind counts ``counts`` of the
+    native core on ``cin`` and the Python twin's evaluations and QPs on the same cycles (the twins take the
+    same iterations): an evaluation (with its linearisation and the cycle's fixed work) costs at most the
+    worst cycle that needed one evaluation and no QP, ``c_e``; a QP (with the Newton term and what else it
+    adds) at most ``c_q``, the largest (count - evaluations c_e) / QPs of the cycles with QPs. The bound
+    is ``E_max c_e + Q_max c_q`` instructions, and in time at ``ns_per_instruction`` (the timed C loop's
+    time over the counted cycles divided by their instructions). A QP's daqp iterations are bounded only
+    by daqp's ``iter_limit``: ``c_q`` is the most these cycles took, not a proof for every QP."""
+    from controllers_fmu.base import Measurement
+
+    ctrl = _python_mpc("lpv")
+    n_eval = [0]
+    evaluate = ctrl._evaluate  # type: ignore[attr-defined]
+
+    def counted(*a, **k):
+        n_eval[0] += 1
+        return evaluate(*a, **k)
+
+    ctrl._evaluate = counted  # type: ignore[attr-defined]
+    evals, qps = np.empty(len(cin)), np.empty(len(cin))
+    for k, x in enumerate(cin.tolist()):
+        n_eval[0] = 0
+        qps[k] = ctrl.step(Measurement(*x)).diagnostics["iterations"]  # type: ignore[attr-defined]
+        evals[k] = n_eval[0]
+    settled = (qps == 0) & (evals == 1)
+    c_e = float(counts[settled].max())
+    busy = qps > 0
+    c_q = float(max(0.0, ((counts[busy] - evals[busy] * c_e) / qps[busy]).max())) if busy.any() else 0.0
+    cap = ctrl.cfg.max_iterations  # type: ignore[attr-defined]
+    e_max, q_max = 3 * (cap + 5), 3 * (cap + 1)
+    bound = e_max * c_e + q_max * c_q
+    return {"cap": cap, "c_e": c_e, "c_q": c_q, "e_max": e_max, "q_max": q_max, "bound": bound,
+            "bound_us": bound * ns_per_instruction * 1e-3, "ns_per_instruction": ns_per_instruction,
+            "evals_max": float(evals.max()), "qps_max": float(qps.max()), "settled_cycles": int(settled.sum()),
+            "worst_measured": float(counts.max())}
+
+
+def time_c_core(fmu: Path, rows: np.ndarray, work: Path, passes: int = 5,
+                keep: dict[str, np.ndarray] | None = None) -> dict[str, float]:
     """A native FMU's model step function in a C loop over ``rows`` (its inputs, :data:`C_LOOPS`), compiled
     from the FMU's own sources (``cc -O2``): per-call wall time [us] of the pass (of ``passes``, each over
-    all of ``rows`` from the initial state) with the lowest median."""
+    all of ``rows`` from the initial state) with the lowest median; ``keep``: that pass's time per cycle
+    [us] stored under the FMU's name."""
     name = fmu.stem
     exe = _harness(fmu, work)
     src = exe.parent
     rows.astype(np.float64).tofile(src / "in.bin")
-    runs = []
+    runs, per = [], []
     for _ in range(passes):  # a pass takes ~50 ms: a burst of other load can take one whole
         subprocess.run([str(exe), str(src / "in.bin"), str(src / "out.bin")], check=True, capture_output=True)
-        runs.append(stats(np.fromfile(src / "out.bin", dtype=np.float64) * 1e-3))
+        per.append(np.fromfile(src / "out.bin", dtype=np.float64) * 1e-3)
+        runs.append(stats(per[-1]))
     print(f"{name} core (C loop), median of each pass [us]: " + " ".join(f"{r['median']:.2f}" for r in runs))
-    return min(runs, key=lambda r: r["median"])
+    best = min(range(passes), key=lambda i: runs[i]["median"])
+    if keep is not None:
+        keep[name] = per[best]
+    return runs[best]
 
 
 def time_mpc_core(core: object, cin: np.ndarray) -> dict[str, float]:
@@ -298,8 +350,9 @@ def main(argv: list[str] | None = None) -> int:
     res = {}
     with tempfile.TemporaryDirectory(prefix="bench_native_") as tmp:
         res["EnginePlantNative core (C loop)"] = time_c_core(fmus["EnginePlantNative"], pin, Path(tmp))
+        per_cycle: dict[str, np.ndarray] = {}
         for name in ("LpvMPCNative", "LinearMPCNative", "ImitationMPCNative"):
-            res[f"{name} core (C loop)"] = time_c_core(fmus[name], cin, Path(tmp))
+            res[f"{name} core (C loop)"] = time_c_core(fmus[name], cin, Path(tmp), keep=per_cycle)
         os.makedirs(Path(tmp) / "1200", exist_ok=True)
         for name in ("LpvMPCNative", "ImitationMPCNative"):
             res[f"{name} core (C loop, 1200 rpm)"] = time_c_core(fmus[name], cin12, Path(tmp) / "1200")
@@ -315,6 +368,20 @@ def main(argv: list[str] | None = None) -> int:
             for name, c in instr.items():
                 print(f"  {name:20s} median {c['median']:12,.0f}  mean {c['mean']:12,.0f}  p99.9 {c['p99.9']:12,.0f}"
                       f"  worst {c['max']:12,.0f} (cycle {c['worst_cycle']})")
+            counts = np.array(instr["LpvMPCNative"]["per_cycle"])
+            t_lpv = float(per_cycle["LpvMPCNative"][:n_i].sum() * 1e3 / counts.sum())  # the same cycles' mean rate
+            wc = lpv_worst_case(counts, cin[:n_i], t_lpv)
+            instr["LpvMPCNative"]["worst_case_bound"] = wc
+            print(f"LpvMPCNative worst case per cycle, a bound (the caps: at most {wc['e_max']} model evaluations and "
+                  f"{wc['q_max']} QPs a cycle, max_iterations {wc['cap']}): an evaluation at most {wc['c_e']:,.0f} "
+                  f"instructions (the worst of the {wc['settled_cycles']} cycles with one evaluation and no QP), a QP "
+                  f"at most {wc['c_q']:,.0f} more; bound {wc['bound']:,.0f} instructions, "
+                  f"{wc['bound_us']:.0f} us at the core's {wc['ns_per_instruction']:.3f} ns per instruction on those "
+                  "cycles "
+                  f"(these cycles: at most {wc['evals_max']:.0f} evaluations and {wc['qps_max']:.0f} QPs, worst "
+                  f"{wc['worst_measured']:,.0f} instructions)")
+            for c in instr.values():
+                c.pop("per_cycle")
     res["EngineModel.step (Python core)"] = time_py_core(pin[:npy])
     res["LpvMpc.step (Python core)"] = time_mpc_core(_python_mpc("lpv"), cin)
     res["LinearMpc.step (Python core)"] = time_mpc_core(_python_mpc("linear"), cin)
