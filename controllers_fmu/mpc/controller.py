@@ -390,22 +390,21 @@ class LpvMpc:
         inside the bound, the inward start's reason, shows in that model as a + b <= 0. True (run it)
         where the model is missing (no second-order term yet) or not finite."""
         dh = run.dh if run.dh is not None else self._dh_lag
-        if dh is None or run.lin is None or run.z is None:
+        lin, u = run.lin, run.z
+        if dh is None or lin is None or u is None:
             return True
-        h, f3, corr = run.lin
-        u = run.z
-        v = [start[0] - u[0], start[1] - u[1], start[2] - u[2]]
-        a = b = 0.0
-        for k in range(3):
-            r = 3 * k
-            g = h[r] * u[0] + h[r + 1] * u[1] + h[r + 2] * u[2] + f3[k]
-            if corr is None:
-                hv = (h[r] + dh[r]) * v[0] + (h[r + 1] + dh[r + 1]) * v[1] + (h[r + 2] + dh[r + 2]) * v[2]
-            else:
-                hv = ((h[r] - corr[r] + dh[r]) * v[0] + (h[r + 1] - corr[r + 1] + dh[r + 1]) * v[1]
-                      + (h[r + 2] - corr[r + 2] + dh[r + 2]) * v[2])
-            a += g * v[k]
-            b += hv * v[k]
+        h, f3, c = lin
+        u0, u1, u2 = u[0], u[1], u[2]
+        v0, v1, v2 = start[0] - u0, start[1] - u1, start[2] - u2
+        # the true gradient at u (H u + f holds whether or not H holds the term c)
+        a = ((h[0] * u0 + h[1] * u1 + h[2] * u2 + f3[0]) * v0 + (h[3] * u0 + h[4] * u1 + h[5] * u2 + f3[1]) * v1
+             + (h[6] * u0 + h[7] * u1 + h[8] * u2 + f3[2]) * v2)
+        if c is not None:  # the Gauss-Newton part
+            h = [h[0] - c[0], h[1] - c[1], h[2] - c[2], h[3] - c[3], h[4] - c[4], h[5] - c[5], h[6] - c[6],
+                 h[7] - c[7], h[8] - c[8]]
+        b = (((h[0] + dh[0]) * v0 + (h[1] + dh[1]) * v1 + (h[2] + dh[2]) * v2) * v0
+             + ((h[3] + dh[3]) * v0 + (h[4] + dh[4]) * v1 + (h[5] + dh[5]) * v2) * v1
+             + ((h[6] + dh[6]) * v0 + (h[7] + dh[7]) * v1 + (h[8] + dh[8]) * v2) * v2)
         b *= 0.5
         return not (a > 0.0 and a + b > 0.0)
 

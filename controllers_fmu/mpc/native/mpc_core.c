@@ -813,21 +813,20 @@ static int second_starts(const Mpc *m, const Run *run, double starts[2][3]) {
 static int inward_may_gain(const Mpc *m, const Run *run, const double start[3]) {
     const double *dh = run->has_dh ? run->dh : (m->has_dh_lag ? m->dh_lag : NULL);
     if (dh == NULL || !run->has_lin || !run->has_z) return 1;
-    const double *h = run->lin_h, *f3 = run->lin_f3, *c = run->lin_c, *u = run->z;
-    const double v[3] = {start[0] - u[0], start[1] - u[1], start[2] - u[2]};
-    double a = 0.0, b = 0.0;
-    for (int k = 0; k < 3; k++) {
-        const int r = 3 * k;
-        const double g = h[r] * u[0] + h[r + 1] * u[1] + h[r + 2] * u[2] + f3[k];
-        double hv;
-        if (!run->lin_has_c)
-            hv = (h[r] + dh[r]) * v[0] + (h[r + 1] + dh[r + 1]) * v[1] + (h[r + 2] + dh[r + 2]) * v[2];
-        else
-            hv = (h[r] - c[r] + dh[r]) * v[0] + (h[r + 1] - c[r + 1] + dh[r + 1]) * v[1]
-                 + (h[r + 2] - c[r + 2] + dh[r + 2]) * v[2];
-        a += g * v[k];
-        b += hv * v[k];
-    }
+    const double *f3 = run->lin_f3, *c = run->lin_c, *u = run->z;
+    const double u0 = u[0], u1 = u[1], u2 = u[2];
+    const double v0 = start[0] - u0, v1 = start[1] - u1, v2 = start[2] - u2;
+    double h[9];
+    memcpy(h, run->lin_h, sizeof h);
+    /* the true gradient at u (H u + f holds whether or not H holds the term c) */
+    const double a = (h[0] * u0 + h[1] * u1 + h[2] * u2 + f3[0]) * v0
+                     + (h[3] * u0 + h[4] * u1 + h[5] * u2 + f3[1]) * v1
+                     + (h[6] * u0 + h[7] * u1 + h[8] * u2 + f3[2]) * v2;
+    if (run->lin_has_c) /* the Gauss-Newton part */
+        for (int i = 0; i < 9; i++) h[i] = h[i] - c[i];
+    double b = ((h[0] + dh[0]) * v0 + (h[1] + dh[1]) * v1 + (h[2] + dh[2]) * v2) * v0
+               + ((h[3] + dh[3]) * v0 + (h[4] + dh[4]) * v1 + (h[5] + dh[5]) * v2) * v1
+               + ((h[6] + dh[6]) * v0 + (h[7] + dh[7]) * v1 + (h[8] + dh[8]) * v2) * v2;
     b *= 0.5;
     return !(a > 0.0 && a + b > 0.0);
 }
