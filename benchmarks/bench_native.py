@@ -209,8 +209,8 @@ def lpv_worst_case(counts: np.ndarray, cin: np.ndarray, ns_per_instruction: floa
     same iterations): an evaluation (with its linearisation and the cycle's fixed work) costs at most the
     worst cycle that needed one evaluation and no QP, ``c_e``; a QP (with the Newton term and what else it
     adds) at most ``c_q``, the largest (count - evaluations c_e) / QPs of the cycles with QPs. The bound
-    is ``E_max c_e + Q_max c_q`` instructions, and in time at ``ns_per_instruction`` (the timed C loop's
-    time over the counted cycles divided by their instructions). A QP's daqp iterations are bounded only
+    is ``E_max c_e + Q_max c_q`` instructions, and in time at ``ns_per_instruction`` (the median over the
+    counted cycles of the timed C loop's time of a cycle over its instructions). A QP's daqp iterations are bounded only
     by daqp's ``iter_limit``: ``c_q`` is the most these cycles took, not a proof for every QP."""
     from controllers_fmu.base import Measurement
 
@@ -369,15 +369,17 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"  {name:20s} median {c['median']:12,.0f}  mean {c['mean']:12,.0f}  p99.9 {c['p99.9']:12,.0f}"
                       f"  worst {c['max']:12,.0f} (cycle {c['worst_cycle']})")
             counts = np.array(instr["LpvMPCNative"]["per_cycle"])
-            t_lpv = float(per_cycle["LpvMPCNative"][:n_i].sum() * 1e3 / counts.sum())  # the same cycles' mean rate
+            # ns per instruction: the median over the counted cycles of each cycle's time over its count (a
+            # cycle that another process pre-empted is an outlier there, not in a sum)
+            t_lpv = float(np.median(per_cycle["LpvMPCNative"][:n_i] * 1e3 / counts))
             wc = lpv_worst_case(counts, cin[:n_i], t_lpv)
             instr["LpvMPCNative"]["worst_case_bound"] = wc
             print(f"LpvMPCNative worst case per cycle, a bound (the caps: at most {wc['e_max']} model evaluations and "
                   f"{wc['q_max']} QPs a cycle, max_iterations {wc['cap']}): an evaluation at most {wc['c_e']:,.0f} "
                   f"instructions (the worst of the {wc['settled_cycles']} cycles with one evaluation and no QP), a QP "
                   f"at most {wc['c_q']:,.0f} more; bound {wc['bound']:,.0f} instructions, "
-                  f"{wc['bound_us']:.0f} us at the core's {wc['ns_per_instruction']:.3f} ns per instruction on those "
-                  "cycles "
+                  f"{wc['bound_us']:.0f} us at the core's {wc['ns_per_instruction']:.3f} ns per instruction "
+                  "(median over those cycles) "
                   f"(these cycles: at most {wc['evals_max']:.0f} evaluations and {wc['qps_max']:.0f} QPs, worst "
                   f"{wc['worst_measured']:,.0f} instructions)")
             for c in instr.values():
