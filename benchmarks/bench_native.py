@@ -229,6 +229,8 @@ def lpv_worst_case(counts: np.ndarray, cin: np.ndarray, ns_per_instruction: floa
         qps[k] = ctrl.step(Measurement(*x)).diagnostics["iterations"]  # type: ignore[attr-defined]
         evals[k] = n_eval[0]
     settled = (qps == 0) & (evals == 1)
+    if not settled.any():
+        raise ValueError("lpv_worst_case: no counted cycle took one evaluation and no QP (count more cycles)")
     c_e = float(counts[settled].max())
     busy = qps > 0
     c_q = float(max(0.0, ((counts[busy] - evals[busy] * c_e) / qps[busy]).max())) if busy.any() else 0.0

@@ -36,3 +36,17 @@ def test_instruction_counts_are_per_step_and_follow_the_work(native_fmus, tmp_pa
     # a longer input (the same cycles twice) gives the same per-step figures for the fixed-cost network
     twice = bench.count_c_core(native_fmus["ImitationMPCNative"], np.vstack([cin, cin]), tmp_path / "c")
     assert twice["cycles"] == 80 and abs(twice["median"] - imi["median"]) <= 0.01 * imi["median"]
+
+
+def test_the_worst_case_bound_holds_the_caps_and_every_counted_cycle(native_fmus, tmp_path):
+    """``lpv_worst_case``: the caps' most evaluations and QPs a cycle (three runs of max_iterations + 5 and
+    max_iterations + 1), unit costs from cycles that took one evaluation and no QP and from the rest, and
+    the Python twin's evaluations and QPs on the same cycles within the caps."""
+    bench = _bench()
+    _pin, cin = bench.closed_loop_cycles(300, 3, 1500.0)  # the first cycles are transients: none settled
+    counts = np.array(bench.count_c_core(native_fmus["LpvMPCNative"], cin, tmp_path / "b")["per_cycle"])
+    wc = bench.lpv_worst_case(counts, cin, 0.1)
+    assert (wc["e_max"], wc["q_max"]) == (3 * (wc["cap"] + 5), 3 * (wc["cap"] + 1))
+    assert wc["settled_cycles"] > 0 and wc["c_e"] > 0 and wc["c_q"] > 0
+    assert wc["evals_max"] <= wc["e_max"] and wc["qps_max"] <= wc["q_max"]
+    assert counts.max() <= wc["bound"] and wc["bound_us"] == wc["bound"] * 0.1e-3
