@@ -133,3 +133,36 @@ def test_every_kernel_and_dispatch_gives_the_same_numbers(fmus):
         ran.append(f"{name} ({'/'.join(got['blas'])})")
     assert len(kernels_seen) >= 2, f"only one OpenBLAS kernel compared ({kernels_seen})"
     print("compared:", ", ".join(ran))
+
+
+#: the CPU paths torch's training could take on another machine, each selected here by a variable:
+#: oneDNN's instruction set, MKL's (the BLAS of torch's x86 wheels) and ATen's vectorised kernels
+TORCH_SETTINGS = [("oneDNN AVX2", {"ONEDNN_MAX_CPU_ISA": "AVX2"}), ("ATen AVX-512", {"ATEN_CPU_CAPABILITY": "avx512"}),
+                  ("MKL AVX2", {"MKL_ENABLE_INSTRUCTIONS": "AVX2"}),
+                  ("MKL SSE4.2", {"MKL_ENABLE_INSTRUCTIONS": "SSE4_2"}),
+                  ("ATen AVX2", {"ATEN_CPU_CAPABILITY": "avx2"})]
+
+
+def _train_tiny(tmp: Path, env_extra: dict[str, str]) -> bytes:
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("ONEDNN_MAX_CPU_ISA", "MKL_ENABLE_INSTRUCTIONS", "ATEN_CPU_CAPABILITY", "MKL_CBWR")}
+    env.update(env_extra)
+    art = tmp / "art"
+    r = subprocess.run([sys.executable, "-m", "cosim", "train-imitation", "--quick", "--expert", "synthetic",
+                        "--no-eval", "--dagger-rounds", "0", "--epochs", "3", "--total-s", "30", "--no-progress",
+                        "--out", str(tmp / "out"), "--artifacts", str(art)],
+                       env=env, cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return (art / "imitation_lstm.safetensors").read_bytes()
+
+
+def test_training_gives_the_same_network_on_every_cpu_path(tmp_path):
+    """The imitation network trained (a short run of train-imitation) under each CPU path torch could take
+    on another x86-64 machine with AVX2 is the same network, bit for bit (the file too): the training runs
+    without oneDNN and with MKL's reproducible mode (cosim.imitation.training), and the file's header is
+    written in a fixed order (cosim.imitation.export.canonical_header). With oneDNN on, ONEDNN_MAX_CPU_ISA
+    gave another network. (ATen's scalar kernels, ATEN_CPU_CAPABILITY=default, the path of a CPU without
+    AVX2, still give another one: docs/numerics.md.)"""
+    ref = _train_tiny(tmp_path / "ref", {})
+    for name, env in TORCH_SETTINGS:
+        assert _train_tiny(tmp_path / name.replace(" ", "_"), env) == ref, f"{name}: another network"

@@ -46,6 +46,18 @@ INPUT_RANGES = {
 }
 
 
+def canonical_header(path: Path) -> None:
+    """Rewrite a safetensors file's JSON header with its keys sorted, at the same length (the tensors'
+    offsets count from the header's end). The library writes its header in a hash-map order that changes
+    from process to process: the same network gave other bytes in every run."""
+    raw = Path(path).read_bytes()
+    n = int.from_bytes(raw[:8], "little")
+    text = json.dumps(json.loads(raw[8 : 8 + n]), sort_keys=True, separators=(",", ":")).encode()
+    if len(text) > n:
+        raise ValueError(f"{path}: its header does not fit its own length when sorted")
+    Path(path).write_bytes(raw[:8] + text + b" " * (n - len(text)) + raw[8 + n :])
+
+
 def export_weights(model: ImitationNet, norm: Normalisation, path: Path, info: dict[str, Any]) -> Path:
     """Write ``path`` (safetensors) and ``path.with_suffix('.json')`` (sidecar)."""
     from safetensors.numpy import save_file
@@ -55,6 +67,7 @@ def export_weights(model: ImitationNet, norm: Normalisation, path: Path, info: d
     meta = {"activation": model.activation, "bounds": json.dumps(BOUNDS),
             "input_ranges": json.dumps(INPUT_RANGES), "format": "imitation_lstm/1"}
     save_file(weight_arrays(model, norm), str(path), metadata=meta)
+    canonical_header(path)
     side = {
         "format": "imitation_lstm/1",
         "weights_file": path.name,

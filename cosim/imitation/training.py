@@ -5,15 +5,24 @@ network is retrained."""
 
 from __future__ import annotations
 
+import functools
 import math
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
-import torch
-from torch import nn
+
+# MKL, the BLAS of torch's x86-64 wheels, picks its code path by the CPU's instruction set (AVX-512, AVX2,
+# SSE4.2), and its products' last bits with it: a network trained on a laptop came out another network.
+# Its reproducible mode gives every x86-64 CPU one path. MKL reads the variable at its first call, so it
+# is set before torch is: a process whose MKL already ran keeps its mode.
+os.environ.setdefault("MKL_CBWR", "COMPATIBLE")
+
+import torch  # noqa: E402 (after MKL_CBWR)
+from torch import nn  # noqa: E402
 
 from controllers_fmu.imitation import OUTPUT_FEATURES
 from controllers_fmu.lpv import nrmse
@@ -39,6 +48,20 @@ def half_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> to
     return (se * mask).sum() / mask.sum().clamp_min(1.0)
 
 
+def without_onednn(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Run ``fn`` with torch's oneDNN (mkldnn) kernels off: their code path, and their results' last
+    bits, follow the CPU's instruction set (measured: ``ONEDNN_MAX_CPU_ISA=AVX2`` gave another network);
+    ATen's own kernels give the same bits on every CPU with AVX2 (``tests/test_same_numbers.py``)."""
+
+    @functools.wraps(fn)
+    def wrapped(*args: Any, **kwargs: Any) -> Any:
+        with torch.backends.mkldnn.flags(enabled=False):
+            return fn(*args, **kwargs)
+
+    return wrapped
+
+
+@without_onednn
 def train(
     eps: Sequence[Episode],
     cfg: TrainConfig,
@@ -95,6 +118,7 @@ def train(
     return model, norm, hist
 
 
+@without_onednn
 @torch.no_grad()
 def predict_runs(model: ImitationNet, norm: Normalisation, eps: Sequence[Episode]) -> list[np.ndarray]:
     """Stateful prediction from the zero state over each whole episode (physical units)."""
