@@ -55,8 +55,12 @@ def without_onednn(fn: Callable[..., Any]) -> Callable[..., Any]:
 
     @functools.wraps(fn)
     def wrapped(*args: Any, **kwargs: Any) -> Any:
-        with torch.backends.mkldnn.flags(enabled=False):
+        before = torch.backends.mkldnn.enabled  # (its flags() context also sets TF32 and warns about it)
+        torch.backends.mkldnn.enabled = False
+        try:
             return fn(*args, **kwargs)
+        finally:
+            torch.backends.mkldnn.enabled = before
 
     return wrapped
 
