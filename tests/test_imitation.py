@@ -205,6 +205,10 @@ def test_training_is_deterministic_and_learns() -> None:
 def test_paper_recipe_l2_applies_to_weights_only() -> None:
     cfg = im.paper_recipe()
     assert cfg.l2 == 0.8 and cfg.batch_size == 512 and cfg.lr == 0.01 and cfg.lr_drop_period == 200
+    assert cfg.epochs == 400 and cfg.schedule == "step" and cfg.dagger_lr is None
+    # --quick --paper-recipe: the quick run's epochs, the paper's schedule
+    quick = im.cli._settings(im.build_parser().parse_args(["--quick", "--paper-recipe"]))[1]
+    assert quick.epochs == 30 and quick.schedule == "step" and quick.l2 == 0.8
     groups = im._param_groups(im.ImitationNet(), cfg.l2)
     assert groups[0]["weight_decay"] == 0.8 and groups[1]["weight_decay"] == 0.0
     assert all(p.dim() == 2 for p in groups[0]["params"]) and all(p.dim() == 1 for p in groups[1]["params"])

@@ -114,6 +114,12 @@ def parse_mpc_parameters(items: list[str]) -> dict[str, Any]:
     return out
 
 
+def dagger_lr(cfg: TrainConfig, hist: dict[str, Any]) -> float:
+    """The learning rate each DAgger retraining starts at: ``cfg.dagger_lr``, or where the first
+    training's schedule ended."""
+    return cfg.dagger_lr if cfg.dagger_lr is not None else hist["final_lr"]
+
+
 @dataclass(frozen=True)
 class DaggerSettings:
     """How DAgger runs: rounds, engine time per round [s], training epochs per round."""
@@ -145,10 +151,10 @@ def _settings(args: argparse.Namespace) -> tuple[DataConfig, TrainConfig, Dagger
                           ((1200.0, 1500.0) if quick else DataConfig.speeds_rpm),
                           engines=_population_engines(args))
     cfg = TrainConfig(seed=args.seed)
-    if quick:
-        cfg = replace(cfg, epochs=30, window=32, stride=8, burn_in=8, lr_drop_period=10)
     if args.paper_recipe:
         cfg = paper_recipe(cfg)
+    if quick:
+        cfg = replace(cfg, epochs=30, window=32, stride=8, burn_in=8, lr_drop_period=10)
     if args.epochs is not None:
         cfg = replace(cfg, epochs=args.epochs)
     if args.l2 is not None:
@@ -161,7 +167,7 @@ def _settings(args: argparse.Namespace) -> tuple[DataConfig, TrainConfig, Dagger
         cfg = replace(cfg, standardise_outputs=False)
     dag = DaggerSettings(rounds=args.dagger_rounds if args.dagger_rounds is not None else (1 if quick else 3),
                          round_s=args.dagger_s or (40.0 if quick else 300.0),
-                         epochs=args.dagger_epochs or (10 if quick else 100))
+                         epochs=args.dagger_epochs or (10 if quick else 30))
     ev = EvalConfig(duration_s=args.eval_s or (20.0 if quick else 60.0),
                     **({"speeds_rpm": tuple(args.eval_speeds)} if args.eval_speeds else {}))
     return data_cfg, cfg, dag, ev
@@ -211,7 +217,7 @@ def _expert_data(args: argparse.Namespace, data_cfg: DataConfig, expert_factory:
 
 def _sidecar(args: argparse.Namespace, *, cmd: str, expert: dict[str, Any], expert_kind: str,
              eps: list[Episode], data_path: Path, data_cfg: DataConfig, cfg: TrainConfig, dag: DaggerSettings,
-             ev: EvalConfig, hist: dict[str, Any], dlog: list[dict[str, Any]], total_train: float,
+             ev: EvalConfig, hist: dict[str, Any], dlog: list[dict[str, Any]], total_train: tuple[float, float],
              acc: tuple[Any, Any], gaps: tuple[Any, Any], selected: str, torch_version: str) -> dict[str, Any]:
     """The weights' JSON sidecar (and report.json): provenance, data, training, DAgger,
     accuracy, closed-loop gap and which network is shipped."""
@@ -225,7 +231,8 @@ def _sidecar(args: argparse.Namespace, *, cmd: str, expert: dict[str, Any], expe
             "git_commit": git_commit(),
             "torch": torch_version,
             "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "training_time_s": total_train,
+            "training_time_s": total_train[0],
+            "training_cpu_s": total_train[1],
             "threads": cfg.threads,
         },
         "data": {
@@ -245,7 +252,8 @@ def _sidecar(args: argparse.Namespace, *, cmd: str, expert: dict[str, Any], expe
                      "l2_applied": "Adam weight_decay on weight matrices only (coupled L2 = MATLAB's "
                                    "L2Regularization with BiasL2Factor 0)"},
         "dagger": {"rounds": dag.rounds, "seconds_per_round": dag.round_s, "epochs_per_round": dag.epochs,
-                   "lr_start": hist["final_lr"], "lr_drop_period": max(1, dag.epochs // 2),
+                   "lr_start": dagger_lr(cfg, hist), "schedule": cfg.schedule,
+                   **({"lr_drop_period": max(1, dag.epochs // 2)} if cfg.schedule == "step" else {}),
                    "beta": args.dagger_beta, "log": dlog},
         "accuracy": {
             "definition": "NRMSE % = 100 RMSE / (max - min) of the expert's signal, per output "
@@ -285,6 +293,7 @@ def main(argv: list[str] | None = None) -> int:
     model, norm, hist = train(eps, cfg, progress=prog)
     acc0 = accuracy(model, norm, eps)
     print(f"trained {hist['epochs_run']} epochs on {hist['windows']} windows in {hist['train_time_s']:.1f} s "
+          f"({hist['train_cpu_s']:.1f} s CPU) "
           f"(data loss {hist['final_data_loss']:.4f}, L2 term {hist['final_l2_term']:.4f})")
     print(format_accuracy("behaviour cloning", acc0))
     gap0 = None
@@ -302,14 +311,15 @@ def main(argv: list[str] | None = None) -> int:
 
         model = copy.deepcopy(model)
         model, eps_agg, dlog = dagger(eps, model, norm, cfg, data_cfg, expert_factory, dag.rounds, dag.round_s,
-                                      dag.epochs, beta=args.dagger_beta, progress=prog, lr=hist["final_lr"])
+                                      dag.epochs, beta=args.dagger_beta, progress=prog, lr=dagger_lr(cfg, hist))
         acc1 = accuracy(model, norm, eps)
         print(format_accuracy("after DAgger (on the expert data set)", acc1))
         if not args.no_eval:
             m1 = model
             gap1 = evaluate_gap(lambda: core_from(m1, norm), expert_factory, data_cfg, ev)
             print(format_gap("with DAgger", gap1))
-    total_train = hist["train_time_s"] + sum(d["train_time_s"] for d in dlog)
+    total_train = (hist["train_time_s"] + sum(d["train_time_s"] for d in dlog),
+                   hist["train_cpu_s"] + sum(d["train_cpu_s"] for d in dlog))
     # ship the DAgger network only if it narrows the closed-loop gap
     selected = "dagger" if dag.rounds > 0 else "behaviour_cloning"
     if gap0 is not None and gap1 is not None:
@@ -330,5 +340,5 @@ def main(argv: list[str] | None = None) -> int:
     (out / "report.json").write_text(json.dumps(info, indent=1, default=json_default))
     (out / "report.md").write_text(report_markdown(info, weights))
     print(f"network -> {weights} (+ .json); report -> {out / 'report.json'}; "
-          f"training {total_train:.1f} s, total {time.perf_counter() - t_start:.1f} s")
+          f"training {total_train[0]:.1f} s ({total_train[1]:.1f} s CPU), total {time.perf_counter() - t_start:.1f} s")
     return 0

@@ -51,11 +51,21 @@ class DataConfig:
 class TrainConfig:
     """Training recipe. Defaults are OUR recipe; :func:`paper_recipe` gives the paper's."""
 
-    epochs: int = 400
-    batch_size: int = 512  #: windows per mini-batch (paper: 512)
+    epochs: int = 130  #: (paper recipe: 400)
+    #: windows per mini-batch (paper: 512). 128: four times the updates per epoch at about the same
+    #: cost per epoch on one CPU thread, so the schedule ends in a third of the paper's epochs
+    batch_size: int = 128
     lr: float = 0.01  #: initial learning rate (paper: 0.01)
-    lr_drop_period: int = 200  #: epochs between halvings (paper: 200)
+    #: "cosine": cosine decay from ``lr`` to ``lr * lr_floor`` over the run's epochs; "step": the
+    #: paper's piecewise schedule, multiplied by ``lr_drop_factor`` every ``lr_drop_period`` epochs
+    schedule: str = "cosine"
+    lr_floor: float = 0.02  #: final learning rate of the cosine schedule, as a fraction of ``lr``
+    lr_drop_period: int = 200  #: epochs between halvings of the step schedule (paper: 200)
     lr_drop_factor: float = 0.5  #: (paper: 0.5)
+    #: learning rate each DAgger retraining starts at (None: where the first training's schedule
+    #: ended); 0.0025 is where the paper's schedule ends after 400 epochs, the start of every
+    #: DAgger retraining before the cosine schedule
+    dagger_lr: float | None = 0.0025
     l2: float = 1e-4  #: L2 factor λ on weights (paper: 0.8; see module doc)
     window: int = 48  #: cycles per training window
     stride: int = 16  #: cycles between window starts
@@ -77,10 +87,13 @@ class TrainConfig:
             raise ValueError("burn_in must be shorter than the window")
         if self.activation not in ("relu", "tanh"):
             raise ValueError("activation must be relu or tanh")
+        if self.schedule not in ("cosine", "step"):
+            raise ValueError("schedule must be cosine or step")
 
 
 def paper_recipe(base: TrainConfig | None = None) -> TrainConfig:
-    """The paper's recipe: L2 = 0.8 and no gradient clipping (MATLAB's default).
+    """The paper's recipe: L2 = 0.8, no gradient clipping (MATLAB's default), mini-batch 512,
+    400 epochs of the step schedule (0.01 halved every 200 epochs).
 
     Measured here (synthetic expert, 2000 s data set): with standardised
     targets the penalty dominates (0.4 ||W||² is 43 at initialisation against
@@ -93,7 +106,8 @@ def paper_recipe(base: TrainConfig | None = None) -> TrainConfig:
     after 100 epochs; SOI, the output with the smallest variance in physical
     units, is the one left behind.
     """
-    return replace(base or TrainConfig(), l2=0.8, grad_clip=None)
+    return replace(base or TrainConfig(), l2=0.8, grad_clip=None, batch_size=512, epochs=400, schedule="step",
+                   dagger_lr=None)
 
 
 @dataclass(frozen=True)

@@ -59,10 +59,14 @@ def train(
         model = ImitationNet(cfg.hidden, cfg.activation)
     X, Y, M = make_windows(eps, norm, cfg.window, cfg.stride, cfg.burn_in)
     opt = torch.optim.Adam(_param_groups(model, cfg.l2), lr=cfg.lr)
-    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_drop_period, gamma=cfg.lr_drop_factor)
     n_ep = cfg.epochs if epochs is None else epochs
+    sched: torch.optim.lr_scheduler.LRScheduler
+    if cfg.schedule == "cosine":
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, n_ep), eta_min=cfg.lr * cfg.lr_floor)
+    else:
+        sched = torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_drop_period, gamma=cfg.lr_drop_factor)
     hist: dict[str, Any] = {"loss": [], "windows": int(X.shape[0])}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     bar = tqdm(range(n_ep), desc=desc, disable=not progress)
     for _ in bar:
         perm = torch.randperm(X.shape[0], generator=gen)
@@ -88,6 +92,7 @@ def train(
     hist["epochs_run"] = len(hist["loss"])
     hist["final_lr"] = float(sched.get_last_lr()[0])
     hist["train_time_s"] = time.perf_counter() - t0
+    hist["train_cpu_s"] = time.process_time() - c0  #: this process's CPU time: less load-dependent than the wall
     l2_term = 0.5 * cfg.l2 * sum(float((p.detach() ** 2).sum()) for n, p in model.named_parameters() if "weight" in n)
     hist["final_data_loss"] = hist["loss"][-1] if hist["loss"] else math.nan
     hist["final_l2_term"] = l2_term
@@ -141,9 +146,10 @@ def dagger(
     the same normalisation). Returns the model, the aggregated episodes and a log.
 
     Each retraining starts at ``lr`` (default: where the first training's
-    schedule ended) and halves it halfway: restarting a converged network at
-    the initial 0.01 for a short run ended it at a high learning rate and
-    made it worse in closed loop (measured: 1200 rpm load error 9 % -> 76 %).
+    schedule ended) and decays by ``cfg.schedule`` over its ``epochs`` (the step
+    schedule halves it halfway): restarting a converged network at the initial
+    0.01 for a short run ended it at a high learning rate and made it worse in
+    closed loop (measured: 1200 rpm load error 9 % -> 76 %).
     """
     cfg = replace(cfg, lr=lr if lr is not None else cfg.lr, lr_drop_period=max(1, epochs // 2))
     agg = list(eps)
@@ -165,5 +171,6 @@ def dagger(
         model, _, hist = train(agg, cfg, model=model, norm=norm, epochs=epochs, progress=progress,
                                desc=f"DAgger round {r + 1}/{rounds}")
         log.append({"round": r + 1, "new_cycles": int(sum(len(e.features) for e in new)),
-                    "train_time_s": hist["train_time_s"], "final_loss": hist["final_data_loss"]})
+                    "train_time_s": hist["train_time_s"], "train_cpu_s": hist["train_cpu_s"],
+                    "final_loss": hist["final_data_loss"]})
     return model, agg, log
