@@ -55,3 +55,12 @@ def test_reproduce_quick_runs_all_stages_then_caches(tmp_path, capsys):
     second = capsys.readouterr().out
     for stage in reproduce.STAGES:
         assert f"[{stage.name}] cached" in second, second
+    # --jobs 2: each stage in a process of its own, a stage once those it needs are done, the same stamps
+    three = ("benchmark", "identify", "identify_full")
+    keys = {s: json.loads((out / s / "stage.json").read_text())["key"] for s in three}
+    assert reproduce.main(["--quick", "--out", str(out), "--jobs", "2", "--force", "--only", *three]) == 0
+    third = capsys.readouterr().out
+    assert third.index("[identify] done") < third.index("[identify_full] running"), third
+    assert "[benchmark] done" in third and "[identify_full] done" in third, third
+    assert {s: json.loads((out / s / "stage.json").read_text())["key"] for s in keys} == keys
+    assert (out / "identify_full" / "log.txt").read_text() in third

@@ -34,6 +34,11 @@ stages it uses. A second run redoes only the stages whose key changed;
 ``results/reproduce``): ``artifacts/`` (maps, models, network), ``fmus/``
 (FMUs built from them) and one folder per stage.
 The shipped default artifacts in ``controllers_fmu/artifacts`` are not touched.
+
+``--jobs N`` runs up to N stages at once, each in a process of its own (``--stage NAME``), a stage
+as soon as the stages it needs are done (on two cores: the two imitation trainings side by side,
+the trade-off beside the full-range training and the evaluation); each stage's output goes to its
+folder's ``log.txt`` and is printed when it ends; each stage runs the same command as one at a time.
 """
 
 from __future__ import annotations
@@ -264,6 +269,63 @@ STAGES: tuple[Stage, ...] = (
 )
 
 
+def _run_stage(st: Stage, key: str, out: Path, quick: bool) -> float | None:
+    """Run one stage here and stamp it; its time [s], or None when it failed."""
+    d = out / st.name
+    d.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    try:
+        st.run(d, out / "artifacts", quick)
+    except Exception as exc:  # noqa: BLE001 - report which stage failed and stop
+        print(f"[{st.name}] FAILED: {exc}", file=sys.stderr)
+        return None
+    seconds = time.perf_counter() - t0
+    (d / "stage.json").write_text(json.dumps({"key": key, "seconds": seconds}, indent=2))
+    return seconds
+
+
+def _run_parallel(todo: list[Stage], out: Path, quick: bool, jobs: int) -> dict[str, float] | None:
+    """Run the stages, up to ``jobs`` at once, each in a process of its own (``--stage``) once the
+    stages it needs are done; each one's output goes to its folder's ``log.txt`` and is printed
+    when it ends. Their times [s], or None when one failed (the running ones are finished first)."""
+    import subprocess
+
+    names = {st.name for st in todo}
+    pending, running, done = list(todo), {}, set()
+    timings: dict[str, float] = {}
+    failed = False
+    while pending or running:
+        for st in list(pending):
+            if failed or len(running) >= jobs:
+                break
+            if all(n in done or n not in names for n in st.needs):
+                pending.remove(st)
+                d = out / st.name
+                d.mkdir(parents=True, exist_ok=True)
+                log = (d / "log.txt").open("w")
+                cmd = [sys.executable, "-m", "cosim.studies.reproduce", "--out", str(out), "--stage", st.name]
+                print(f"[{st.name}] running in a process of its own, output -> {d / 'log.txt'}", flush=True)
+                running[st.name] = (subprocess.Popen(cmd + (["--quick"] if quick else []), stdout=log,
+                                                     stderr=subprocess.STDOUT), log, time.perf_counter())
+        if not running:
+            break
+        time.sleep(0.2)
+        for name, (proc, log, t0) in list(running.items()):
+            if proc.poll() is None:
+                continue
+            log.close()
+            del running[name]
+            print(f"[{name}] output:\n{(out / name / 'log.txt').read_text()}", flush=True)
+            if proc.returncode:
+                print(f"[{name}] FAILED (exit code {proc.returncode})", file=sys.stderr)
+                failed = True
+            else:
+                done.add(name)
+                timings[name] = time.perf_counter() - t0
+                print(f"[{name}] done in {timings[name]:.1f} s", flush=True)
+    return None if failed or pending else timings
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m cosim reproduce", description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT,
@@ -271,39 +333,56 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--force", action="store_true", help="redo every stage")
     ap.add_argument("--quick", action="store_true", help="small, fast settings (tests)")
     ap.add_argument("--only", nargs="+", default=None, help="run only these stages (their inputs must exist)")
+    ap.add_argument("--jobs", type=int, default=1,
+                    help="stages run at once, each in a process of its own, a stage once those it needs are done "
+                         "(default 1: one after the other, here); a stage's output then goes to its folder's log.txt")
+    ap.add_argument("--stage", default=None, help=argparse.SUPPRESS)  # one stage, run and stamped (by --jobs)
     args = ap.parse_args(argv)
     out: Path = args.out
     art = out / "artifacts"
     art.mkdir(parents=True, exist_ok=True)
     keys: dict[str, str] = {}
-    timings: dict[str, float] = {}
+    todo: list[Stage] = []
     t_all = time.perf_counter()
     for st in STAGES:
         key = stage_key(st, keys, {"quick": args.quick})
         keys[st.name] = key
-        d = out / st.name
-        stamp = d / "stage.json"
+        if args.stage is not None:
+            if st.name == args.stage:
+                return 0 if _run_stage(st, key, out, args.quick) is not None else 1
+            continue
         if args.only and st.name not in args.only:
             continue
+        stamp = out / st.name / "stage.json"
         if not args.force and stamp.exists() and json.loads(stamp.read_text()).get("key") == key:
             print(f"[{st.name}] cached (key {key})")
             continue
-        print(f"[{st.name}] running (key {key})", flush=True)
-        d.mkdir(parents=True, exist_ok=True)
-        t0 = time.perf_counter()
-        try:
-            st.run(d, art, args.quick)
-        except Exception as exc:  # noqa: BLE001 - report which stage failed and stop
-            print(f"[{st.name}] FAILED: {exc}", file=sys.stderr)
+        todo.append(st)
+    if args.stage is not None:
+        ap.error(f"--stage: no stage {args.stage!r}")
+    timings: dict[str, float] = {}
+    if args.jobs > 1:
+        par = _run_parallel(todo, out, args.quick, args.jobs)
+        if par is None:
             return 1
-        timings[st.name] = time.perf_counter() - t0
-        stamp.write_text(json.dumps({"key": key, "seconds": timings[st.name]}, indent=2))
-        print(f"[{st.name}] done in {timings[st.name]:.1f} s", flush=True)
+        timings = par
+    for st in todo if args.jobs <= 1 else ():
+        print(f"[{st.name}] running (key {keys[st.name]})", flush=True)
+        seconds = _run_stage(st, keys[st.name], out, args.quick)
+        if seconds is None:
+            return 1
+        timings[st.name] = seconds
+        print(f"[{st.name}] done in {seconds:.1f} s", flush=True)
     total = time.perf_counter() - t_all
-    (out / "timings.json").write_text(json.dumps({"stages_s": timings, "total_s": total}, indent=2))
+    (out / "timings.json").write_text(json.dumps({"stages_s": timings, "total_s": total, "jobs": args.jobs}, indent=2))
     rep = out / "report" / "report.md"
     if rep.exists() and timings:
         rep.write_text(rep.read_text() + "\n## Stage times of the last run [s]\n\n"
-                       + "\n".join(f"- {k}: {v:.1f}" for k, v in timings.items()) + f"\n- total: {total:.1f}\n")
+                       + "\n".join(f"- {k}: {v:.1f}" for k, v in timings.items()) + f"\n- total: {total:.1f}"
+                       + (f" ({args.jobs} stages at once)" if args.jobs > 1 else "") + "\n")
     print(f"reproduce: total {total:.1f} s; report: {out / 'report' / 'report.md'}")
     return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
