@@ -284,11 +284,19 @@ def _run_stage(st: Stage, key: str, out: Path, quick: bool) -> float | None:
     return seconds
 
 
-def _run_parallel(todo: list[Stage], out: Path, quick: bool, jobs: int) -> dict[str, float] | None:
+def _run_parallel(todo: list[Stage], out: Path, quick: bool, jobs: int,
+                  cpu: dict[str, float]) -> dict[str, float] | None:
     """Run the stages, up to ``jobs`` at once, each in a process of its own (``--stage``) once the
     stages it needs are done; each one's output goes to its folder's ``log.txt`` and is printed
-    when it ends. Their times [s], or None when one failed (the running ones are finished first)."""
+    when it ends. Their wall times [s] (their CPU times into ``cpu``: user + system of the stage's
+    process and its children, less dependent on the machine's load), or None when one failed (the
+    running ones are finished first)."""
+    import resource
     import subprocess
+
+    def children_cpu() -> float:
+        r = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return r.ru_utime + r.ru_stime
 
     names = {st.name for st in todo}
     pending, running, done = list(todo), {}, set()
@@ -311,8 +319,10 @@ def _run_parallel(todo: list[Stage], out: Path, quick: bool, jobs: int) -> dict[
             break
         time.sleep(0.2)
         for name, (proc, log, t0) in list(running.items()):
+            c0 = children_cpu()
             if proc.poll() is None:
                 continue
+            cpu[name] = children_cpu() - c0
             log.close()
             del running[name]
             print(f"[{name}] output:\n{(out / name / 'log.txt').read_text()}", flush=True)
@@ -322,7 +332,7 @@ def _run_parallel(todo: list[Stage], out: Path, quick: bool, jobs: int) -> dict[
             else:
                 done.add(name)
                 timings[name] = time.perf_counter() - t0
-                print(f"[{name}] done in {timings[name]:.1f} s", flush=True)
+                print(f"[{name}] done in {timings[name]:.1f} s ({cpu[name]:.1f} s CPU)", flush=True)
     return None if failed or pending else timings
 
 
@@ -361,8 +371,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.stage is not None:
         ap.error(f"--stage: no stage {args.stage!r}")
     timings: dict[str, float] = {}
+    cpu: dict[str, float] = {}
     if args.jobs > 1:
-        par = _run_parallel(todo, out, args.quick, args.jobs)
+        par = _run_parallel(todo, out, args.quick, args.jobs, cpu)
         if par is None:
             return 1
         timings = par
@@ -374,7 +385,8 @@ def main(argv: list[str] | None = None) -> int:
         timings[st.name] = seconds
         print(f"[{st.name}] done in {seconds:.1f} s", flush=True)
     total = time.perf_counter() - t_all
-    (out / "timings.json").write_text(json.dumps({"stages_s": timings, "total_s": total, "jobs": args.jobs}, indent=2))
+    (out / "timings.json").write_text(json.dumps({"stages_s": timings, "total_s": total, "jobs": args.jobs,
+                                                     **({"stages_cpu_s": cpu} if cpu else {})}, indent=2))
     rep = out / "report" / "report.md"
     if rep.exists() and timings:
         rep.write_text(rep.read_text() + "\n## Stage times of the last run [s]\n\n"
