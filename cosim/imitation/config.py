@@ -55,7 +55,9 @@ class TrainConfig:
     #: windows per mini-batch (paper: 512). 128: four times the updates per epoch at about the same
     #: cost per epoch on one CPU thread, so the schedule ends in a third of the paper's epochs
     batch_size: int = 128
-    lr: float = 0.01  #: initial learning rate (paper: 0.01)
+    #: initial learning rate (paper: 0.01); 0.02 with the cosine schedule at mini-batch 128: with 0.01 the
+    #: trade-off networks' SOI fitted worse than with the paper's recipe, with 0.005 worse still
+    lr: float = 0.02
     #: "cosine": cosine decay from ``lr`` to ``lr * lr_floor`` over the run's epochs; "step": the
     #: paper's piecewise schedule, multiplied by ``lr_drop_factor`` every ``lr_drop_period`` epochs
     schedule: str = "cosine"
@@ -106,8 +108,8 @@ def paper_recipe(base: TrainConfig | None = None) -> TrainConfig:
     after 100 epochs; SOI, the output with the smallest variance in physical
     units, is the one left behind.
     """
-    return replace(base or TrainConfig(), l2=0.8, grad_clip=None, batch_size=512, epochs=400, schedule="step",
-                   dagger_lr=None)
+    return replace(base or TrainConfig(), l2=0.8, grad_clip=None, batch_size=512, epochs=400, lr=0.01,
+                   schedule="step", dagger_lr=None)
 
 
 @dataclass(frozen=True)
