@@ -135,11 +135,11 @@ def test_every_kernel_and_dispatch_gives_the_same_numbers(fmus):
     print("compared:", ", ".join(ran))
 
 
-#: the CPU paths torch's training could take on another machine, each selected here by a variable:
-#: oneDNN's instruction set, MKL's (the BLAS of torch's x86 wheels) and ATen's vectorised kernels
+#: the CPU paths torch's training could take on another x86-64 machine with AVX2, each selected here by a
+#: variable: oneDNN's instruction set, MKL's (the BLAS of torch's x86 wheels) and ATen's vectorised kernels
+#: (MKL_ENABLE_INSTRUCTIONS=SSE4_2, a CPU without AVX2, gives another network: MKL_CBWR=AVX2 cannot run there)
 TORCH_SETTINGS = [("oneDNN AVX2", {"ONEDNN_MAX_CPU_ISA": "AVX2"}), ("ATen AVX-512", {"ATEN_CPU_CAPABILITY": "avx512"}),
                   ("MKL AVX2", {"MKL_ENABLE_INSTRUCTIONS": "AVX2"}),
-                  ("MKL SSE4.2", {"MKL_ENABLE_INSTRUCTIONS": "SSE4_2"}),
                   ("ATen AVX2", {"ATEN_CPU_CAPABILITY": "avx2"})]
 
 

@@ -14,15 +14,8 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
-
-# MKL, the BLAS of torch's x86-64 wheels, picks its code path by the CPU's instruction set (AVX-512, AVX2,
-# SSE4.2), and its products' last bits with it: a network trained on a laptop came out another network.
-# Its reproducible mode gives every x86-64 CPU one path. MKL reads the variable at its first call, so it
-# is set before torch is: a process whose MKL already ran keeps its mode.
-os.environ.setdefault("MKL_CBWR", "COMPATIBLE")
-
-import torch  # noqa: E402 (after MKL_CBWR)
-from torch import nn  # noqa: E402
+import torch
+from torch import nn
 
 from controllers_fmu.imitation import OUTPUT_FEATURES
 from controllers_fmu.lpv import nrmse
@@ -34,6 +27,15 @@ from .dataset import Episode, Normalisation, torque_reference
 from .experts import make_plant
 from .export import core_from
 from .network import ImitationNet, make_windows
+
+# MKL, the BLAS of torch's x86-64 wheels, picks its code path by the CPU's instruction set (AVX-512, AVX2,
+# SSE4.2), and its products' last bits with it: a network trained on a laptop came out another network.
+# Its reproducible mode runs one path on every CPU that has it: AVX2's where the CPU has AVX2 (the same
+# network on every such x86-64 CPU, AVX-512 ones included), the SSE2 one ("COMPATIBLE", about 1.6x
+# slower in the LSTM's products) elsewhere. MKL reads the variable at its first call (torch's import
+# makes none), so a process whose MKL already ran keeps its mode.
+os.environ.setdefault("MKL_CBWR", "AVX2" if torch.backends.cpu.get_cpu_capability() in ("AVX2", "AVX512")
+                      else "COMPATIBLE")
 
 
 def _param_groups(model: nn.Module, l2: float) -> list[dict[str, Any]]:
