@@ -40,16 +40,17 @@ GLOBAL_REL = 1e-4
 #: IPOPT), found on the shipped model by ``python benchmarks/find_mpc_points.py``: A and B need more than
 #: two QPs (capped at 2 the move is not verified: status 1), C ends one SQP run on the SOI upper bound
 #: with the optimum far inside it, D has its optimum in a corner of the input box. The points belong to
-#: the model: re-find them when it is re-identified (these are the Chebyshev model's, issue 27).
+#: the model: re-find them when it is re-identified (these are the model identified with the search's grid
+#: and real-valued degree, issue 27; A, B and D are the previous model's problems, C another).
 POINTS = {
     "A": ((32.439, 253.07, 670.685), (10.6258, 2.9696, 96.9088), 269.831, (0.0, 0.0, 52.2836),
-          (60.787028, 0.15336, 100.0), 884.3538),
+          (61.034837, 0.344586, 100.0), 895.6794),
     "B": ((62.736, 134.647, 198.184), (54.8814, 6.0758, 75.1197), 273.764, (0.0, 0.0, 110.1053),
-          (13.719156, 11.0, 96.49716), 3863.8653),
-    "C": ((261.997, 248.435, 251.718), (47.3081, 5.6772, 77.3876), 111.265, (-84.6372, 0.0, -241.6721),
-          (80.0, -2.0, 100.0), 593656.5016),
+          (13.49257, 11.0, 97.338174), 3900.9336),
+    "C": ((291.127, 230.157, 51.818), (37.3742, 10.8242, 98.3342), 339.977, (0.0, 0.0, -132.8646),
+          (80.0, -2.0, 100.0), 112332.8955),
     "D": ((63.796, 254.566, 716.488), (60.145, 9.818, 71.2355), 164.068, (0.0, 0.0, 88.1437),
-          (80.0, 11.0, 70.0), 28788.3764),
+          (80.0, 11.0, 70.0), 28997.6813),
 }
 
 
