@@ -120,7 +120,7 @@ class Grid:
         self.v_ivc = self.volume_scalar(geo.ivc_deg_atdc)
         self.theta0 = float(self.theta[0])
         self.theta_end = float(self.theta[-1])
-        self.v0_g = power_s(self.v0, gamma)  # = v_g[0]: the same function of the same number
+        self.v0_g = float(self.v_g[0])  # V0^gamma
 
     def volume(self, theta_deg: np.ndarray) -> np.ndarray:
         """Cylinder volume [m^3] at crank angles theta [CAD aTDC]."""
