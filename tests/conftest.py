@@ -20,13 +20,15 @@ def toy_fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 
 @pytest.fixture(scope="session")
-def project_fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """Every Python-backed project FMU (``cosim.fmubuild.build.SPECS``), built with ``cosim.fmubuild.build`` into a
-    temp folder; a missing input fails the build (and so the tests that need it)."""
-    from cosim.fmubuild.build import SPECS, build_fmu
+def project_fmus() -> dict[str, Path]:
+    """Every Python-backed project FMU (``cosim.fmubuild.build.SPECS``), built with ``cosim.fmubuild.build`` into
+    ``build/fmus``, where the master and the studies build them too: one build per session for all
+    the workers (the build's lock and stamp; an FMU whose inputs changed is rebuilt). A missing input
+    fails the build (and so the tests that need it). Tests never change these files: one that needs
+    a broken or moved FMU copies it first."""
+    from cosim.fmubuild.build import DEFAULT_DEST, SPECS, build_fmu
 
-    dest = tmp_path_factory.mktemp("project_fmus")
-    return {name: build_fmu(spec, dest) for name, spec in SPECS.items()}
+    return {name: build_fmu(spec, DEFAULT_DEST) for name, spec in SPECS.items()}
 
 
 @pytest.fixture(scope="session")

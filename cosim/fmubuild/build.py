@@ -140,6 +140,7 @@ def _artifacts(spec: FmuSpec, artifact_dir: Path | None) -> list[Path]:
 
 def _inputs(spec: FmuSpec, artifact_dir: Path | None = None) -> list[Path]:
     return [REPO / spec.slave, *(REPO / m for m in spec.modules), LOADER_SOURCE, FMI2_HEADER, RUNTIME_SCRIPT,
+            Path(__file__),  # this builder: a change to how FMUs are made rebuilds them
             *_artifacts(spec, artifact_dir)]
 
 

@@ -334,18 +334,106 @@ def build_description(name: str, sources: list[str]) -> str:
 """
 
 
-def _compile(jobs: list[tuple[list[str], str]]) -> None:
-    """Run the compiler commands ``(cmd, what)`` at once (one per target: independent), then report
-    the first that failed."""
-    procs = [(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), cmd, what)
-             for cmd, what in jobs]
-    failed = []
-    for p, cmd, what in procs:
-        _, err = p.communicate()
-        if p.returncode != 0:
-            failed.append(f"compiling {what} failed:\n{' '.join(cmd)}\n{err}")
+#: compiled objects of the native FMUs' sources, shared by every build on this machine (the test suite's
+#: workers, ``reproduce``'s own FMU folder, ``build/fmus``): one file per (compiler, flags, source and the
+#: headers it includes), so daqp's translation unit (``mpc_qp.c``, ~5 s at -O3 per platform), the same in
+#: the linear and the LPV MPC and in their FMI 2.0 and 3.0 builds, is compiled once per platform.
+#: ``$IMPC_OBJ_CACHE`` moves it; an empty value turns it off. Objects are compiled from the source's
+#: bare name in the build folder, so they hold no path of the machine.
+OBJ_CACHE = REPO / "build" / "obj"
+_INCLUDE = re.compile(r'^[ \t]*#[ \t]*include[ \t]*"([^"]+)"', re.M)
+
+
+def _obj_cache() -> Path | None:
+    where = os.environ.get("IMPC_OBJ_CACHE")
+    d = OBJ_CACHE if where is None else (Path(where) if where else None)
+    if d is None:
+        return None
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None  # not writable: compile without it
+    return d
+
+
+def included(files: dict[str, str], name: str) -> list[str]:
+    """``name`` and every file of ``files`` it includes with ``#include "..."``, directly or through
+    another (looked up beside the including file, then at the top), sorted; an include inside a
+    preprocessor branch counts (the key of an object may only be too wide, never too narrow)."""
+    seen: set[str] = set()
+    todo = [name]
+    while todo:
+        f = todo.pop()
+        if f in seen:
+            continue
+        seen.add(f)
+        here = f.rsplit("/", 1)[0] + "/" if "/" in f else ""
+        for inc in _INCLUDE.findall(files[f]):
+            found = next((c for c in (here + inc, inc) if c in files), None)
+            if found is not None:
+                todo.append(found)
+    return sorted(seen)
+
+
+_COMPILER_IDS: dict[str, str] = {}
+
+
+def _compiler_id(cc: str) -> str:
+    """What identifies the compiler's output: its path, target and version text."""
+    if cc not in _COMPILER_IDS:
+        out = [subprocess.run([cc, *a], capture_output=True, text=True).stdout.strip()
+               for a in (("-dumpmachine",), ("--version",))]
+        _COMPILER_IDS[cc] = repr((cc, *out))
+    return _COMPILER_IDS[cc]
+
+
+def _run_all(jobs: list[tuple[list[str], str]], cwd: Path) -> None:
+    """Run the commands ``(cmd, what)`` (independent), as many at once as there are cores, in the
+    order given; then report the first that failed."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    def one(job: tuple[list[str], str]) -> str | None:
+        cmd, what = job
+        r = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
+        return None if r.returncode == 0 else f"compiling {what} failed:\n{' '.join(cmd)}\n{r.stderr}"
+
+    with ThreadPoolExecutor(max(2, os.cpu_count() or 2)) as pool:
+        failed = [e for e in pool.map(one, jobs) if e is not None]
     if failed:
         raise RuntimeError(failed[0])
+
+
+def compile_binaries(files: dict[str, str], sources: list[str], targets: list[tuple[str, tuple[str, ...], Path, str]],
+                     work: Path) -> None:
+    """Compile ``sources`` (names in ``files``, written under ``work``) for each target ``(compiler, flags,
+    output, what)`` and link each output: every object once, all of them at once, from :data:`OBJ_CACHE`
+    where it is there (the link flags ``-shared`` and ``-static`` are left out of the compile; ``-lm`` is
+    added on the system compiler's link)."""
+    cache = _obj_cache()
+    compiles: list[tuple[list[str], str]] = []
+    moves: list[tuple[Path, Path]] = []
+    links: list[tuple[list[str], str]] = []
+    for cc, flags, out, what in targets:
+        cflags = [f for f in flags if f not in ("-shared", "-static")]
+        objs = []
+        for k, src in enumerate(sources):
+            h = hashlib.sha256(repr((_compiler_id(cc), cflags)).encode())
+            for f in included(files, src):
+                h.update(f.encode() + b"\0" + files[f].encode() + b"\0")
+            key = h.hexdigest()
+            obj = cache / f"{key}.o" if cache is not None else work / f"{out.stem}.{k}.{key[:12]}.o"
+            if not obj.exists() and obj not in (d for _t, d in moves):
+                tmp = work / f"{key}.o"
+                compiles.append(([cc, *cflags, "-c", src, "-o", str(tmp)], f"{what}: {src}"))
+                if tmp != obj:
+                    moves.append((tmp, obj))
+            objs.append(str(obj))
+        links.append(([cc, *flags, "-o", str(out), *objs, *(["-lm"] if cc == c_compiler() else [])], what))
+    compiles.sort(key=lambda job: -sum(len(files[f]) for f in included(files, job[0][-3])))  # longest first
+    _run_all(compiles, work)
+    for tmp, obj in moves:
+        os.replace(tmp, obj)  # atomic: another build sees the whole object or none
+    _run_all(links, work)
 
 
 _NOTED: list[str] = []  #: the missing cross-compiler is noted once per process
@@ -442,16 +530,13 @@ def build_native_fmu(spec: NativeSpec, twin: Twin, dest: Path, force: bool = Fal
             for n, text in files.items():
                 (t / n).parent.mkdir(parents=True, exist_ok=True)
                 (t / n).write_text(text)
-            srcs = [str(t / s) for s in sources]
-            jobs = [([cc, *CFLAGS, "-o", str(t / f"{spec.name}.so"), *srcs, "-lm"], f"{spec.name}.fmu (linux64)")]
+            targets = [(cc, CFLAGS, t / f"{spec.name}.so", f"{spec.name}.fmu (linux64)")]
             if mingw:
-                jobs.append(([mingw, *WIN_CFLAGS, "-o", str(t / f"{spec.name}.dll"), *srcs],
-                             f"{spec.name}.fmu (win64)"))
+                targets.append((mingw, WIN_CFLAGS, t / f"{spec.name}.dll", f"{spec.name}.fmu (win64)"))
             if arm:
                 (t / "aarch64").mkdir()
-                jobs.append(([arm, *CFLAGS, "-o", str(t / "aarch64" / f"{spec.name}.so"), *srcs],
-                             f"{out.name} (aarch64-linux)"))
-            _compile(jobs)
+                targets.append((arm, CFLAGS, t / "aarch64" / f"{spec.name}.so", f"{out.name} (aarch64-linux)"))
+            compile_binaries(files, sources, targets, t)
             tmp_out = out.with_suffix(".tmp")
             with zipfile.ZipFile(tmp_out, "w", zipfile.ZIP_DEFLATED) as z:
                 z.writestr("modelDescription.xml", _model_description(md, spec, guid, sources) if fmi_version == 2
