@@ -130,3 +130,34 @@ def test_each_models_c_lives_beside_its_twin_and_the_fmu_carries_it_unchanged(na
     for core in ("mpc_core.c", "mpc_qp.c", "mpc_core.h", "mpc_qp.h"):
         used = set(re.findall(r"\b(\w+)\s*\(", (mpc / core).read_text()))
         assert not used & defined, (core, used & defined)
+
+
+# ----------------------------------------------------------------------------- the object cache
+def test_the_object_cache_gives_the_binaries_a_fresh_compile_gives_and_is_reused(tmp_path, monkeypatch):
+    """A build with the object cache and one without give the same binary bytes; a second build
+    with the cache compiles nothing (every object is already there, none rewritten); a header a
+    source includes is part of that source's key."""
+    from cosim.fmubuild import build_native
+    from cosim.fmubuild.build import build_any
+
+    def binaries(fmu):
+        z = zipfile.ZipFile(fmu)
+        return {n: z.read(n) for n in z.namelist() if n.startswith("binaries/")}
+
+    cache = tmp_path / "obj"
+    monkeypatch.setenv("IMPC_OBJ_CACHE", str(cache))
+    with_cache = binaries(build_any("BenchmarkECUNative", tmp_path / "a"))
+    objs = {p: p.stat().st_mtime_ns for p in cache.iterdir()}
+    assert objs and all(p.suffix == ".o" for p in objs)
+    calls = []
+    real = build_native._run_all
+    monkeypatch.setattr(build_native, "_run_all", lambda jobs, cwd: (calls.append(len(jobs)), real(jobs, cwd)))
+    assert binaries(build_any("BenchmarkECUNative", tmp_path / "b")) == with_cache
+    assert calls[0] == 0 and {p: p.stat().st_mtime_ns for p in cache.iterdir()} == objs  # nothing compiled
+    monkeypatch.setenv("IMPC_OBJ_CACHE", "")
+    assert binaries(build_any("BenchmarkECUNative", tmp_path / "c")) == with_cache
+    assert calls[2] > 0 and set(cache.iterdir()) == set(objs)
+
+    files = {"m.c": '#include "a.h"\nint f(void);\n', "a.h": '#include "sub/b.h"\n', "sub/b.h": '#include "c.h"\n',
+             "sub/c.h": "", "c.h": "", "other.h": ""}
+    assert build_native.included(files, "m.c") == ["a.h", "m.c", "sub/b.h", "sub/c.h"]

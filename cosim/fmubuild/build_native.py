@@ -67,9 +67,12 @@ PLATFORMS = {2: {"linux": "linux64", "windows": "win64"},
 PORTABLE_CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-math-errno")
 #: how our C is compiled for linux64 (the native FMUs and the Python FMUs' loader)
 CFLAGS = (*PORTABLE_CFLAGS, "-fPIC", "-shared", "-fvisibility=hidden")
-#: the win64 cross-compiler, and its flags (static: the DLL needs no MinGW runtime beside it)
+#: the win64 cross-compiler, and its flags (static: the DLL needs no MinGW runtime beside it; no time stamp
+#: and the default image base, not one the linker picks per link: the same DLL bytes from every build; GNU
+#: ld's long options with one dash, which it takes as with two, since buildDescription.xml's comment
+#: quotes these flags and an XML comment cannot hold a double hyphen)
 MINGW = "x86_64-w64-mingw32-gcc"
-WIN_CFLAGS = (*PORTABLE_CFLAGS, "-shared", "-static")
+WIN_CFLAGS = (*PORTABLE_CFLAGS, "-shared", "-static", "-Wl,-no-insert-timestamp", "-Wl,-disable-auto-image-base")
 #: the aarch64 Linux cross-compiler (Debian: gcc-aarch64-linux-gnu), for the FMI 3.0 FMUs' aarch64-linux
 #: binary; FMI 2.0 names no platform for aarch64 (its platforms are {linux,win,darwin}{32,64}), so the
 #: FMI 2.0 FMUs get none
@@ -407,14 +410,14 @@ def compile_binaries(files: dict[str, str], sources: list[str], targets: list[tu
                      work: Path) -> None:
     """Compile ``sources`` (names in ``files``, written under ``work``) for each target ``(compiler, flags,
     output, what)`` and link each output: every object once, all of them at once, from :data:`OBJ_CACHE`
-    where it is there (the link flags ``-shared`` and ``-static`` are left out of the compile; ``-lm`` is
+    where it is there (the link flags ``-shared``, ``-static`` and ``-Wl,...`` are left out of the compile; ``-lm`` is
     added on the system compiler's link)."""
     cache = _obj_cache()
     compiles: list[tuple[list[str], str]] = []
     moves: list[tuple[Path, Path]] = []
     links: list[tuple[list[str], str]] = []
     for cc, flags, out, what in targets:
-        cflags = [f for f in flags if f not in ("-shared", "-static")]
+        cflags = [f for f in flags if f not in ("-shared", "-static") and not f.startswith("-Wl,")]
         objs = []
         for k, src in enumerate(sources):
             h = hashlib.sha256(repr((_compiler_id(cc), cflags)).encode())
