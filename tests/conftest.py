@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -63,3 +65,31 @@ def chost(tmp_path_factory: pytest.TempPathFactory) -> Path:
     exe = tmp_path_factory.mktemp("chost") / "chost"
     subprocess.run([cc, "-std=c99", "-O1", "-o", str(exe), str(HERE / "native" / "chost.c"), "-ldl"], check=True)
     return exe
+
+
+@pytest.fixture(scope="session")
+def wine_env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, str]]:
+    """The environment of the tests' wine runs: one wine prefix per worker, set up once, with its
+    wineserver kept running for the session (``-p``) and its services started here with no pipes.
+    Why: a wine run starts the wineserver and the prefix's services when none runs, and they inherit
+    the run's stdout and stderr, so a run whose output is captured waited for the server's exit (2-3 s
+    after the run) or, with a persistent server, for ever; set up here they hold /dev/null, and each run
+    takes a few ms. Without wine nothing is started (the wine tests skip or fail on their own)."""
+    import shutil
+    import subprocess
+
+    home = tmp_path_factory.mktemp("wine")
+    env = {"WINEDEBUG": "-all", "WINEPREFIX": str(home / "prefix"), "HOME": str(home),
+           "PATH": os.environ.get("PATH", "")}
+    wine = shutil.which("wine64") or next((p for p in ("/usr/lib/wine/wine64",) if os.access(p, os.X_OK)), None)
+    server = None
+    if wine is not None:
+        server = shutil.which("wineserver") or str(Path(wine).with_name("wineserver"))
+        quiet = {"stdin": subprocess.DEVNULL, "stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "env": env}
+        (home / "prefix").mkdir()
+        subprocess.run([server, "-p"], timeout=60, **quiet)
+        subprocess.run([wine, "wineboot", "-i"], timeout=300, **quiet)
+    yield env
+    if server is not None:
+        subprocess.run([server, "-k"], timeout=60, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                       stderr=subprocess.DEVNULL, env=env)

@@ -136,7 +136,7 @@ def test_fmi3_equals_fmi2_bit_for_bit(name, pairs, hosts, tmp_path):
 
 
 @pytest.mark.parametrize("name", NATIVE)
-def test_win64_fmi3_under_wine_equals_linux_at_both_x87_precisions(name, pairs, hosts, tmp_path):
+def test_win64_fmi3_under_wine_equals_linux_at_both_x87_precisions(name, pairs, hosts, tmp_path, wine_env):
     wine = _wine()
     if shutil.which(MINGW) is None or wine is None:
         if os.environ.get("IMPC_REQUIRE_WINE") == "1":
@@ -151,8 +151,7 @@ def test_win64_fmi3_under_wine_equals_linux_at_both_x87_precisions(name, pairs, 
     lin = _trace([str(hosts / "chost3"), str(w / "binaries" / "x86_64-linux" / f"{name}.so"),
                   str(w / "resources") + "/", _token(fmu3), "0.08", str(STEPS), *args])
     dll = "Z:" + str(w / "binaries" / "x86_64-windows" / f"{name}.dll").replace("/", "\\")
-    env = {"WINEDEBUG": "-all", "WINEPREFIX": str(tmp_path / "wineprefix"), "HOME": str(tmp_path),
-           "PATH": os.environ.get("PATH", "")}
+    env = wine_env
     for bits in ("53", "64"):
         win = _trace([wine, str(exe), dll, "Z:" + str(w / "resources").replace("/", "\\") + "\\", _token(fmu3),
                       "0.08", str(STEPS), *args], {**env, "CHOST_X87_PC": bits})

@@ -174,7 +174,7 @@ int main(void) {
 """
 
 
-def test_win64_build_dispatches_under_wine_as_on_linux(tmp_path):
+def test_win64_build_dispatches_under_wine_as_on_linux(tmp_path, wine_env):
     """The exported network and its run-time dispatch cross-compiled with MinGW-w64 (as the FMU's
     win64 DLL is) run under wine64: the same kernel as the Linux build on this CPU, the same
     commands bit for bit."""
@@ -196,7 +196,7 @@ def test_win64_build_dispatches_under_wine_as_on_linux(tmp_path):
     subprocess.run([MINGW, *flags, "-I", str(tmp_path), "-o", str(tmp_path / "win.exe"), str(tmp_path / "main.c"),
                     str(c)], check=True)
     lin = subprocess.run([str(tmp_path / "lin")], capture_output=True, text=True, check=True).stdout.split()
-    env = {**os.environ, "WINEDEBUG": "-all", "WINEPREFIX": str(tmp_path / "wineprefix")}
+    env = {**os.environ, **wine_env}
     win = subprocess.run([wine, str(tmp_path / "win.exe")], capture_output=True, text=True, env=env, timeout=300,
                          check=True).stdout.split()
     print("linux64:", *lin, "\nwin64 under wine:", *win)

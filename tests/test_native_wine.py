@@ -76,10 +76,9 @@ def _run(cmd: list[str], env: dict[str, str]) -> list[str]:
 
 
 @pytest.mark.parametrize("name", NATIVE)
-def test_win64_binaries_under_wine_equal_linux64_bit_for_bit(name, tools, hosts, project_fmus, tmp_path):
+def test_win64_binaries_under_wine_equal_linux64_bit_for_bit(name, tools, hosts, project_fmus, tmp_path, wine_env):
     dest = next(iter(project_fmus.values())).parent
-    env = {"WINEDEBUG": "-all", "WINEPREFIX": str(tmp_path / "wineprefix"), "PATH": os.environ.get("PATH", ""),
-           "HOME": str(tmp_path), "CHOST_TRACE": "1"}
+    env = {**wine_env, "CHOST_TRACE": "1"}
     fmu = build_any(name, dest)
     where = tmp_path / name
     with zipfile.ZipFile(fmu) as z:

@@ -110,7 +110,7 @@ def _wine() -> str | None:
     return shutil.which("wine64") or next((p for p in ("/usr/lib/wine/wine64",) if os.access(p, os.X_OK)), None)
 
 
-def test_win64_under_wine_gives_the_same_bits_at_both_x87_precisions(reference, tmp_path):
+def test_win64_under_wine_gives_the_same_bits_at_both_x87_precisions(reference, tmp_path, wine_env):
     if shutil.which(MINGW) is None or _wine() is None:
         if os.environ.get("IMPC_REQUIRE_WINE") == "1":
             pytest.fail(f"IMPC_REQUIRE_WINE=1 but {MINGW} or wine64 is missing")
@@ -118,8 +118,7 @@ def test_win64_under_wine_gives_the_same_bits_at_both_x87_precisions(reference, 
     exe = tmp_path / "vm.exe"
     subprocess.run([MINGW, *PORTABLE_CFLAGS, "-static", "-D__USE_MINGW_ANSI_STDIO=1", f"-I{NATIVE}", "-o", str(exe),
                     str(CHECK)], check=True)
-    env = {"WINEDEBUG": "-all", "WINEPREFIX": str(tmp_path / "wineprefix"), "HOME": str(tmp_path),
-           "PATH": os.environ.get("PATH", "")}
+    env = wine_env
     for bits in ("53", "64"):
         out = subprocess.run([_wine(), str(exe), bits], capture_output=True, text=True, env=env, timeout=300,
                              check=True).stdout
