@@ -217,12 +217,13 @@ def test_bad_input_is_discarded_and_the_state_untouched(native_fmu):
 
 
 @pytest.mark.parametrize("speed", [1200.0, 1500.0, 1800.0])
-def test_closed_loop_commands_equal_the_python_fmu(project_fmus, native_fmu, speed):
-    """10 000 closed-loop cycles with EnginePlant: the native FMU's commands equal
-    ImitationMPC.fmu's to 1e-9."""
+def test_closed_loop_commands_equal_the_python_fmu(project_fmus, native_fmus, speed):
+    """10 000 closed-loop cycles with the plant: the native FMU's commands equal ImitationMPC.fmu's to
+    1e-9. The plant is EnginePlantNative, the Python plant's bit-identical twin (test_native_twins), which
+    steps in microseconds instead of a third of a millisecond."""
     runs = {}
-    for name, path in (("py", project_fmus["ImitationMPC"]), ("c", native_fmu)):
-        sc = closed_loop_scenario(str(path), speed, 10_000, seed=11, plant=str(project_fmus["EnginePlant"]),
+    for name, path in (("py", project_fmus["ImitationMPC"]), ("c", native_fmus["ImitationMPCNative"])):
+        sc = closed_loop_scenario(str(path), speed, 10_000, seed=11, plant=str(native_fmus["EnginePlantNative"]),
                          plant_parameters={"noise_on": False})
         res = simulate(sc)
         assert res.ok, res.error
