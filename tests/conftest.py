@@ -93,3 +93,15 @@ def wine_env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, str
     if server is not None:
         subprocess.run([server, "-k"], timeout=60, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                        stderr=subprocess.DEVNULL, env=env)
+
+
+#: the test files that take longest (``pytest --durations=0``, summed per file), run first: the workers
+#: take whole files (``--dist loadfile``) in collection order, and a long file collected last (test_pipeline
+#: is) left one worker running it alone at the end. Every other file keeps its place after these.
+LONG_FILES = ("test_pipeline.py", "test_fmi3.py", "test_docs.py", "test_same_numbers.py", "test_hosts.py",
+              "test_compliance.py", "test_reliability.py", "test_tradeoff.py", "test_instruction_counts.py")
+
+
+def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config, items: list[pytest.Item]) -> None:
+    rank = {name: k for k, name in enumerate(LONG_FILES)}
+    items.sort(key=lambda it: rank.get(it.path.name, len(LONG_FILES)))  # stable: the rest keep their order
