@@ -145,6 +145,16 @@ class ChebKernel(KernelViews):
         self._sidx_l = [(a, o, sc) for a, (_i, o, sc) in enumerate(self._pidx_l)]
         self._inv_scale_l = [1.0 / sc for _i, _o, sc in self._pidx_l]
         self._hscale_l = [[ia * ib for ib in self._inv_scale_l] for ia in self._inv_scale_l]
+        self._set_w3()
+        # the hot path's constants: derivative orders of the value and gradient rows, and where the
+        # gradient's columns go in dv/du (21 x 3), with their 1/p_scale
+        self._ks0 = [0] * n_p
+        self._ks1 = [self._unit(a) for a in range(n_p)]
+        self._gcols = [i for i, _o, _sc in self._pidx_l]
+        self._inv_scale = np.array(self._inv_scale_l)
+
+    def _set_w3(self) -> None:
+        self._w3 = self.w[:, None, :]  # W as (M, 1, 21), the broadcast of :meth:`_contract`
 
     @classmethod
     def from_form(cls, kf: dict[str, Any]) -> ChebKernel:
@@ -164,6 +174,7 @@ class ChebKernel(KernelViews):
         new.__dict__.update(self.__dict__)
         new.w = self.w * f[:, None]
         new._wt = np.ascontiguousarray(new.w.T)
+        new._set_w3()
         return new
 
     # ------------------------------------------------------------------ one point
@@ -196,8 +207,9 @@ class ChebKernel(KernelViews):
         return ks
 
     def _contract(self, F: np.ndarray) -> np.ndarray:
-        """Σ_j F[r, j] W_j for each row r of F: (R, 21), each sum sequential over j (module doc)."""
-        return seq_sum0(F.T[:, :, None] * self.w[:, None, :])
+        """Σ_j F[r, j] W_j for each row r of F: (R, 21), each sum sequential over j (module doc;
+        :func:`seq_sum0`'s reduction, called directly: F has at least one row)."""
+        return np.add.reduce(F.T[:, :, None] * self._w3, axis=0)
 
     def vec_sched(self, p: Sequence[float] | np.ndarray) -> np.ndarray:
         pl = p.tolist() if isinstance(p, np.ndarray) else list(p)
@@ -208,29 +220,29 @@ class ChebKernel(KernelViews):
         return self._contract(np.array([self._products(self._tables(ul, self._pidx_l, 0), [0] * self.n_p)]))[0]
 
     def eval_lists(self, ul: list[float], grad: bool) -> tuple[list[float], list[float] | None, tuple[Any, ...]]:
-        """(v as 21 floats, dv/du row-major (63) or None, cache for :meth:`hess_contract_lists`)."""
-        tabs = self._tables(ul, self._pidx_l, 2 if grad else 0)
-        rows = [self._products(tabs, [0] * self.n_p)]
-        if grad:
-            rows += [self._products(tabs, self._unit(a)) for a in range(self.n_p)]
-        r = self._contract(np.array(rows)).tolist()
-        v = r[0]
+        """(v as 21 floats, dv/du row-major (63) or None, cache for :meth:`hess_contract_lists`).
+
+        dv/du[q][i_a] = (Σ_j ∂b_j/∂ps_a W_jq) / p_scale_a, one array product per column (the same
+        IEEE product as a float's); the tables' second derivatives are left to
+        :meth:`hess_contract_lists`, which most evaluations never call."""
+        tabs = self._tables(ul, self._pidx_l, 1 if grad else 0)
+        rows = [self._products(tabs, self._ks0)]
         if not grad:
-            return v, None, (tabs,)
-        gl = [0.0] * 63
-        for a, (i, _o, _sc) in enumerate(self._pidx_l):
-            ra = r[1 + a]
-            s = self._inv_scale_l[a]
-            for q in range(21):
-                gl[3 * q + i] = ra[q] * s
-        return v, gl, (tabs,)
+            return self._contract(np.array(rows))[0].tolist(), None, (tabs, list(ul))
+        rows += [self._products(tabs, ks) for ks in self._ks1]
+        r = self._contract(np.array(rows))
+        g = np.zeros((N_V, N_U))
+        g[:, self._gcols] = r[1:].T * self._inv_scale
+        return r[0].tolist(), g.ravel().tolist(), (tabs, list(ul))
 
     def hess_contract_lists(self, cache: tuple[Any, ...], omega: list[float]) -> list[float]:
         """Σ_q ω_q ∂²v_q/∂u² (9 floats): wk_j = Σ_q ω_q W_jq (sequential over q), then
         Σ_j wk_j ∂²b_j/∂ps_a∂ps_b (sequential over j), times 1/(p_scale_a p_scale_b)."""
-        (tabs,) = cache
-        if len(tabs[0]) < 3:
+        tabs, ul = cache
+        if len(tabs[0]) < 2:
             raise ValueError("hess_contract needs the cache of eval_lists(..., grad=True)")
+        if len(tabs[0]) < 3:  # the second derivatives, from the same scaled values (the same bits)
+            tabs = self._tables(ul, self._pidx_l, 2)
         wk = seq_sum0(np.array(omega)[:, None] * self._wt).tolist()  # (M,)
         h = [0.0] * 9
         for a in range(self.n_p):
