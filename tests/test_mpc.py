@@ -582,3 +582,47 @@ def test_state_round_trip_continues_identically(lpv):
     ctrl.set_state(saved)
     b = [ctrl.step(meas(x, r)).u for r in (250.0, 120.0)]
     np.testing.assert_array_equal(np.array(a), np.array(b))
+
+
+# ---------------------------------------------------------------- the kept evaluation (issue 30, item 1)
+def test_the_kept_evaluation_is_the_evaluation_and_is_forgotten_when_it_may_differ(shipped):
+    """ModelEvaluator keeps kernel-form evaluations by u: the same u with the same kernel gives the same
+    lists without evaluating; a new kernel object, a Hessian request or a signed zero evaluates again;
+    keep_only forgets all but one."""
+    model, _exact = shipped
+    ev = ModelEvaluator(model)
+    calls = []
+    real = ev.kernel.eval_lists
+    ev.kernel.eval_lists = lambda ul, grad: (calls.append(tuple(ul)), real(ul, grad))[1]
+    u, x0 = [41.5, 3.25, 88.0], [200.0, 150.0, 300.0]
+    v1, g1, _ = ev.eval_lists(x0, u, True, False)
+    v2, g2, h2 = ev.eval_lists([1.0, 2.0, 3.0], list(u), True, False)  # x0 plays no part in a kernel form
+    assert len(calls) == 1 and (v2, g2, h2) == (v1, g1, None) and v2 is v1
+    assert ev.eval_lists(x0, u, True, True)[2] is not None and len(calls) == 2  # the Hessian: evaluated
+    assert ev.eval_lists(x0, [41.5, 0.0, 88.0], True, False) and ev.eval_lists(x0, [41.5, -0.0, 88.0], True, False)
+    assert len(calls) == 4  # a zero component is never kept (-0.0 == 0.0 as a key)
+    ev.keep_only(u)
+    assert list(ev._memo) == [tuple(u)]
+    ev.kernel = ev.kernel.scaled(np.ones(ev.kernel.n_centers))  # another kernel object (a new speed slice)
+    ev.kernel.eval_lists = lambda ul, grad: (calls.append(tuple(ul)), real(ul, grad))[1]
+    ev.eval_lists(x0, u, True, False)
+    assert len(calls) == 5
+
+
+def test_the_kept_evaluation_changes_no_command(shipped):
+    """300 closed-loop cycles on the shipped model, with the evaluator keeping its last move's evaluation
+    and with it forgetting everything each cycle: the same commands and diagnostics, bit for bit."""
+    model, _exact = shipped
+    ctrls = [LpvMpc(model, MpcConfig()), LpvMpc(model, MpcConfig())]
+    ctrls[1].evaluator.keep_only = lambda u: ctrls[1].evaluator._memo.clear()
+    rng = np.random.default_rng(30)
+    hits = 0
+    for k in range(300):
+        m = Measurement(float(rng.uniform(60, 350)), float(rng.uniform(80, 350)), float(rng.uniform(120, 260)),
+                        float(rng.uniform(50, 600)), 1500.0)
+        a, b = (c.step(m) for c in ctrls)
+        assert (a.fuel_mg, a.soi_deg_atdc, a.vgt_pct_open) == (b.fuel_mg, b.soi_deg_atdc, b.vgt_pct_open), k
+        da, db = ({kk: v for kk, v in c.diagnostics.items() if not kk.endswith("_ms")} for c in (a, b))
+        assert da == db, k
+        hits += tuple(ctrls[0].u_prev.tolist()) in ctrls[0].evaluator._memo
+    assert hits > 250  # the last move's evaluation is kept on nearly every cycle

@@ -324,6 +324,7 @@ class LpvMpc:
             m.check_finite()  # raises, naming the field (a finite sum overflow goes on)
         x0l = [tq, pm, nox]
         upl = self.u_prev.tolist()
+        self.evaluator.keep_only(upl)  # the model at the last move, evaluated in the last cycle, is kept
         tm = [0, 0, 0]  # model, build, solve [ns]
         if self._speed_range is not None:
             self._reschedule(float(m.speed_rpm), tm)

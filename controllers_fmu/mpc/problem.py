@@ -38,6 +38,8 @@ class ModelEvaluator:
 
     def __init__(self, model: Any, check_kernel: bool = True) -> None:
         self.model = model
+        #: kernel-form evaluations by u: (kernel, v, dv/du or None); see :meth:`eval_lists`
+        self._memo: dict[tuple[float, float, float], tuple[Any, list[float], list[float] | None]] = {}
         self.kernel: RbfKernel | None = None
         kf_fn = getattr(model, "kernel_form", None)
         if callable(kf_fn):
@@ -107,7 +109,15 @@ class ModelEvaluator:
         """
         if self.kernel is not None:
             kern = self.kernel
-            vl, gl, cache = kern.eval_lists(u if isinstance(u, list) else u.tolist(), grad or hess)
+            ul = u if isinstance(u, list) else u.tolist()
+            key = (ul[0], ul[1], ul[2])
+            if not hess:  # v and dv/du at a u evaluated before, with this kernel: the same values
+                hit = self._memo.get(key)
+                if hit is not None and hit[0] is kern and (hit[2] is not None or not grad):
+                    return hit[1], hit[2], None
+            vl, gl, cache = kern.eval_lists(ul, grad or hess)
+            if 0.0 not in key:  # (a signed zero would match its opposite)
+                self._memo[key] = (kern, vl, gl)
             hfun = (lambda om: kern.hess_contract_lists(cache, om)) if hess else None
             return vl, gl, hfun
         x0 = np.asarray(x0, dtype=float)
@@ -116,6 +126,16 @@ class ModelEvaluator:
             v, g = self.vec_and_grad(x0, u)
             return v.tolist(), g.ravel().tolist(), None
         return self.vec(x0, u).tolist(), None, None
+
+    def keep_only(self, u: list[float]) -> None:
+        """Forget the remembered evaluations but the one at ``u`` (the controller's last move, where its
+        next cycle starts: the model there need not be evaluated again)."""
+        m = self._memo
+        if len(m) > 1 or (m and (u[0], u[1], u[2]) not in m):
+            hit = m.get((u[0], u[1], u[2]))
+            m.clear()
+            if hit is not None:
+                m[(u[0], u[1], u[2])] = hit
 
     def vec_grad_hessfn(
         self, x0: np.ndarray, u: np.ndarray
