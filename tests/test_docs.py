@@ -157,17 +157,32 @@ def test_the_check_command_fails_on_a_hand_edit(tmp_path, capsys):
     assert "imitation.md differs" in capsys.readouterr().out
 
 
-def test_the_main_job_tables_are_what_the_compare_gives(project_fmus, native_fmus, tmp_path):
-    """The committed results tables and the README block against a fresh ``python -m cosim compare``
-    on the shipped artifacts (in-process, the full 1200-cycle runs and the transient scenario)."""
+@pytest.fixture(scope="module")
+def main_job(project_fmus, native_fmus, tmp_path_factory):
+    """A fresh ``python -m cosim compare`` on the shipped artifacts (in-process, the full 1200-cycle runs
+    and the transient scenario): the README's main job, run once for the tests of it here and in
+    test_pipeline.py's end-to-end checks (``tests/test_pipeline.py::check_main_job``)."""
     from cosim.studies import experiments
 
-    fmu_dir = tmp_path / "fmus"
+    tmp = tmp_path_factory.mktemp("main_job")
+    fmu_dir = tmp / "fmus"
     fmu_dir.mkdir()
     for name, path in {**project_fmus, **native_fmus}.items():
         (fmu_dir / f"{name}.fmu").symlink_to(path)
-    out = tmp_path / "compare"
+    out = tmp / "compare"
     assert experiments.main(["--executor", "inprocess", "--fmu-dir", str(fmu_dir), "--out", str(out)]) == 0
+    return out
+
+
+def test_the_main_job_runs_every_controller_at_both_speeds(main_job):
+    from tests.test_pipeline import check_main_job
+
+    check_main_job(main_job)
+
+
+def test_the_main_job_tables_are_what_the_compare_gives(main_job):
+    """The committed results tables and the README block against the fresh compare (``main_job``)."""
+    out = main_job
     files = docs.render_compare(out)
     assert docs.differences(files, GEN, REPO / "README.md") == [], \
         "the compare's numbers moved: regenerate with python -m cosim docs --run"

@@ -4,24 +4,26 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import pandas as pd
 
 from cosim.studies import experiments
 
 
-def test_main_job_runs_every_controller_at_both_speeds(tmp_path):
-    out = tmp_path / "compare"
-    assert experiments.main(["--out", str(out), "--cycles", "200", "--transient-cycles", "250",
-                             "--executor", "inprocess"]) == 0
+def check_main_job(out: Path) -> None:
+    """What the main job's output must hold, end to end: every controller at both speeds and the transient
+    scenario, finite metrics, the report's sections and figures, the timing table. Run on the fresh
+    compare of ``tests/test_docs.py::main_job`` (the README's main job, run once for both files)."""
     table = pd.read_csv(out / "results_table.csv")
     labels = set(experiments.CONTROLLERS) | set(experiments.VARIANTS) | set(experiments.NATIVE_ROWS)
     assert set(table.controller) == labels
     assert set(table.scenario) == {"1500rpm", "1200rpm", experiments.TRANSIENT.name}
     trans = table[table.scenario == experiments.TRANSIENT.name]
-    assert set(trans.controller) == set(experiments.TRANSIENT_RUNS) and (trans.cycles == 250).all()
+    assert set(trans.controller) == set(experiments.TRANSIENT_RUNS)
+    assert (trans.cycles == experiments.TRANSIENT_CYCLES).all()
     assert trans.speed_rpm.isna().all() and set(table.speed_rpm.dropna()) == {1500, 1200}
-    assert (table[table.scenario != experiments.TRANSIENT.name].cycles == 200).all()
+    assert (table[table.scenario != experiments.TRANSIENT.name].cycles == experiments.N_CYCLES).all()
     assert " nan " not in (out / "report.md").read_text()  # a dash where the paper has no number
     assert table.overshoot_at_fq_max_longest.map(math.isfinite).all()
     for col in ("NOx_pct", "FQ_pct", "load_error_pct", "time_ms"):
@@ -37,6 +39,17 @@ def test_main_job_runs_every_controller_at_both_speeds(tmp_path):
         assert (out / png).stat().st_size > 10_000
     timing = json.loads((out / "results.json").read_text())["timing"]
     assert any("speedup_vs_lpv_mpc" in r and r["controller"] == "Imitative LPV-MPC" for r in timing)
+
+
+def test_the_cycle_counts_are_the_options(tmp_path):
+    """--cycles and --transient-cycles set the runs' lengths (the main job's checks above run at the defaults)."""
+    out = tmp_path / "compare"
+    assert experiments.main(["--out", str(out), "--cycles", "40", "--transient-cycles", "30", "--no-variants",
+                             "--executor", "inprocess"]) == 0
+    table = pd.read_csv(out / "results_table.csv")
+    trans = table[table.scenario == experiments.TRANSIENT.name]
+    assert len(trans) and (trans.cycles == 30).all()
+    assert (table[table.scenario != experiments.TRANSIENT.name].cycles == 40).all()
 
 
 def test_reproduce_quick_runs_all_stages_then_caches(tmp_path, capsys):
