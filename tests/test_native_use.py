@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -146,7 +147,16 @@ def test_the_object_cache_gives_the_binaries_a_fresh_compile_gives_and_is_reused
 
     cache = tmp_path / "obj"
     monkeypatch.setenv("IMPC_OBJ_CACHE", str(cache))
+    moved = []
+    real_replace = build_native.os.replace
+
+    def replace(src, dst):  # an object is moved within the cache's folder only (a tmpfs /tmp: no rename across)
+        moved.append((Path(src).parent, Path(dst).parent))
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(build_native.os, "replace", replace)
     with_cache = binaries(build_any("BenchmarkECUNative", tmp_path / "a"))
+    assert moved and all(a == b == cache for a, b in moved if b == cache), moved
     objs = {p: p.stat().st_mtime_ns for p in cache.iterdir()}
     assert objs and all(p.suffix == ".o" for p in objs)
     calls = []

@@ -426,14 +426,21 @@ def compile_binaries(files: dict[str, str], sources: list[str], targets: list[tu
             key = h.hexdigest()
             obj = cache / f"{key}.o" if cache is not None else work / f"{out.stem}.{k}.{key[:12]}.o"
             if not obj.exists() and obj not in (d for _t, d in moves):
-                tmp = work / f"{key}.o"
+                # compiled beside its place in the cache (the same file system, so the move is atomic;
+                # the build folder may be on another, e.g. a tmpfs /tmp), under a name no build shares
+                tmp = obj if cache is None else cache / f"{key}.{os.getpid()}.{uuid.uuid4().hex[:8]}.part"
                 compiles.append(([cc, *cflags, "-c", src, "-o", str(tmp)], f"{what}: {src}"))
                 if tmp != obj:
                     moves.append((tmp, obj))
             objs.append(str(obj))
         links.append(([cc, *flags, "-o", str(out), *objs, *(["-lm"] if cc == c_compiler() else [])], what))
     compiles.sort(key=lambda job: -sum(len(files[f]) for f in included(files, job[0][-3])))  # longest first
-    _run_all(compiles, work)
+    try:
+        _run_all(compiles, work)
+    except RuntimeError:
+        for tmp, _obj in moves:  # a failed build leaves nothing half-made in the cache
+            tmp.unlink(missing_ok=True)
+        raise
     for tmp, obj in moves:
         os.replace(tmp, obj)  # atomic: another build sees the whole object or none
     _run_all(links, work)
