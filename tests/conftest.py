@@ -78,10 +78,12 @@ def wine_env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, str
     import shutil
     import subprocess
 
+    from tests.test_native_wine import _wine
+
     home = tmp_path_factory.mktemp("wine")
     env = {"WINEDEBUG": "-all", "WINEPREFIX": str(home / "prefix"), "HOME": str(home),
            "PATH": os.environ.get("PATH", "")}
-    wine = shutil.which("wine64") or next((p for p in ("/usr/lib/wine/wine64",) if os.access(p, os.X_OK)), None)
+    wine = _wine()
     server = None
     if wine is not None:
         server = shutil.which("wineserver") or str(Path(wine).with_name("wineserver"))

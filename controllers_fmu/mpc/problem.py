@@ -131,11 +131,11 @@ class ModelEvaluator:
         """Forget the remembered evaluations but the one at ``u`` (the controller's last move, where its
         next cycle starts: the model there need not be evaluated again)."""
         m = self._memo
-        if len(m) > 1 or (m and (u[0], u[1], u[2]) not in m):
-            hit = m.get((u[0], u[1], u[2]))
-            m.clear()
-            if hit is not None:
-                m[(u[0], u[1], u[2])] = hit
+        key = (u[0], u[1], u[2])
+        hit = m.get(key)
+        m.clear()
+        if hit is not None:
+            m[key] = hit
 
     def vec_grad_hessfn(
         self, x0: np.ndarray, u: np.ndarray

@@ -413,30 +413,29 @@ def compile_binaries(files: dict[str, str], sources: list[str], targets: list[tu
     where it is there (the link flags ``-shared``, ``-static`` and ``-Wl,...`` are left out of the compile; ``-lm`` is
     added on the system compiler's link)."""
     cache = _obj_cache()
-    compiles: list[tuple[list[str], str]] = []
+    deps = {src: included(files, src) for src in sources}
+    text = {src: b"".join(f.encode() + b"\0" + files[f].encode() + b"\0" for f in fs) for src, fs in deps.items()}
+    compiles: list[tuple[int, list[str], str]] = []  # (the source's size with its headers, command, what)
     moves: list[tuple[Path, Path]] = []
     links: list[tuple[list[str], str]] = []
     for cc, flags, out, what in targets:
         cflags = [f for f in flags if f not in ("-shared", "-static") and not f.startswith("-Wl,")]
         objs = []
         for k, src in enumerate(sources):
-            h = hashlib.sha256(repr((_compiler_id(cc), cflags)).encode())
-            for f in included(files, src):
-                h.update(f.encode() + b"\0" + files[f].encode() + b"\0")
-            key = h.hexdigest()
+            key = hashlib.sha256(repr((_compiler_id(cc), cflags)).encode() + text[src]).hexdigest()
             obj = cache / f"{key}.o" if cache is not None else work / f"{out.stem}.{k}.{key[:12]}.o"
-            if not obj.exists() and obj not in (d for _t, d in moves):
+            if not obj.exists():
                 # compiled beside its place in the cache (the same file system, so the move is atomic;
                 # the build folder may be on another, e.g. a tmpfs /tmp), under a name no build shares
                 tmp = obj if cache is None else cache / f"{key}.{os.getpid()}.{uuid.uuid4().hex[:8]}.part"
-                compiles.append(([cc, *cflags, "-c", src, "-o", str(tmp)], f"{what}: {src}"))
+                compiles.append((len(text[src]), [cc, *cflags, "-c", src, "-o", str(tmp)], f"{what}: {src}"))
                 if tmp != obj:
                     moves.append((tmp, obj))
             objs.append(str(obj))
         links.append(([cc, *flags, "-o", str(out), *objs, *(["-lm"] if cc == c_compiler() else [])], what))
-    compiles.sort(key=lambda job: -sum(len(files[f]) for f in included(files, job[0][-3])))  # longest first
+    compiles.sort(key=lambda job: -job[0])  # the longest first
     try:
-        _run_all(compiles, work)
+        _run_all([(cmd, what) for _n, cmd, what in compiles], work)
     except RuntimeError:
         for tmp, _obj in moves:  # a failed build leaves nothing half-made in the cache
             tmp.unlink(missing_ok=True)
