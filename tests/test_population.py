@@ -104,9 +104,10 @@ def test_the_python_fmus_give_the_native_numbers_for_the_bm(native_fmus, project
         assert np.allclose(c[col], py[col], rtol=1e-9, atol=0), col
 
 
-def test_training_data_on_engines_covers_every_engine_and_the_nominal_plan_is_unchanged():
+def test_training_data_on_engines_covers_every_engine_and_the_nominal_plan_is_unchanged(monkeypatch):
     from cosim.imitation.config import DataConfig
     from cosim.imitation.experts import make_plant
+    from cosim.sim.fmu_plant import native_plant_fmu
 
     nominal = DataConfig()
     assert nominal.runs() == [(s, {}) for s in nominal.speeds_rpm]  # as before: one run per speed
@@ -115,10 +116,13 @@ def test_training_data_on_engines_covers_every_engine_and_the_nominal_plan_is_un
     plan = cfg.runs()
     assert len(plan) == 10 and [p for _, p in plan] == [e["parameters"] for e in engines]
     assert {s for s, _ in plan} == set(cfg.speeds_rpm)
+    monkeypatch.setenv("IMPC_PYTHON_PLANT", "1")  # the Python core (the C plant's parameters: test_fmu_plant)
+    native_plant_fmu.cache_clear()
     plant = make_plant(3, False, engines[0]["parameters"])
     assert plant.params.variation.friction_factor == engines[0]["parameters"]["friction_factor"]
     assert plant.params.p_amb_kPa == engines[0]["parameters"]["p_amb_kPa"]
     assert make_plant(3).params == EngineParams()
+    native_plant_fmu.cache_clear()
 
 
 @pytest.mark.parametrize("argv", [["--population-engines", "0"], ["--population-engines", "65"]])

@@ -94,14 +94,21 @@ def expert_name(expert: Any) -> str:
 
 
 def make_plant(seed: int, noise: bool = False, parameters: dict[str, float] | None = None) -> Any:
-    """The plant core ``fmus.engine.EngineModel`` (noise on or off, seeded), on the nominal engine or
-    on the one ``parameters`` describe (the FMU's parameter names: ``p_amb_kPa``, ``T_amb_K`` and
-    those of ``fmus.engine.PlantVariation``)."""
+    """The plant of the in-process loops, on the nominal engine or on the one ``parameters`` describe
+    (the FMU's parameter names: ``p_amb_kPa``, ``T_amb_K`` and those of ``fmus.engine.PlantVariation``).
+
+    Without noise: EnginePlantNative.fmu driven in this process (``cosim.sim.fmu_plant.FmuPlant``),
+    bit for bit the Python core's numbers at a twentieth of its cost, where a C compiler builds it;
+    else, and with noise (seeded), the Python core ``fmus.engine.EngineModel``."""
     from fmus.engine import EngineModel, NoiseParams
 
     from ..sim.engines import engine_params
+    from ..sim.fmu_plant import FmuPlant, native_plant_fmu
 
-    params = engine_params(parameters) if parameters else None
+    params = engine_params(parameters) if parameters else None  # checks the values as the core does
     if noise:
         return EngineModel(params, noise=NoiseParams(enabled=True), seed=seed)
+    fmu = native_plant_fmu()
+    if fmu is not None:
+        return FmuPlant(fmu, parameters)
     return EngineModel(params, seed=seed)

@@ -180,8 +180,9 @@ class ProductionNox:
 
 # ----------------------------------------------------------------------------- plant access
 def plant_steady_state(tol_rel: float = 1e-6) -> SteadyFn:
-    """The plant's noise-free steady state, ``fmus.engine.steady_state`` at ``tol_rel``."""
-    from fmus.engine import steady_state
+    """The plant's noise-free steady state, ``fmus.engine.steady_state`` at ``tol_rel`` (computed on the C plant
+    where it is built: ``cosim.sim.fmu_plant.steady_state``, the same numbers)."""
+    from ..sim.fmu_plant import steady_state
 
     def fn(fuel_mg: float, soi_deg_atdc: float, vgt_pct_open: float, speed_rpm: float) -> dict[str, float]:
         return steady_state(fuel_mg, soi_deg_atdc, vgt_pct_open, speed_rpm, tol_rel=tol_rel)

@@ -29,10 +29,11 @@ from pathlib import Path
 
 import numpy as np
 
-from fmus.engine import PLANT_OUTPUTS, EngineParams, steady_state
+from fmus.engine import PLANT_OUTPUTS, EngineParams
 
 from ..common.markdown import markdown_table
 from ..common.provenance import git_commit, provenance_command
+from ..sim.fmu_plant import steady_state  # fmus.engine.steady_state's numbers, on the C plant where built
 
 MAP_QUANTITIES: tuple[tuple[str, str], ...] = (
     ("torque_Nm", "Torque [N·m]"),

@@ -197,7 +197,9 @@ def production_schedule_maps(reference: BenchmarkMaps, command: str = "") -> Ben
     steady state under the schedule (``fuel_for_torque``), clamped to the FQ box; SOI and VGT
     from the schedule at that FQ and speed, clipped to the box; smoke limiter, rate limits and
     command box of ``reference``."""
-    from fmus.engine import EngineParams, steady_state
+    from fmus.engine import EngineParams
+
+    from ..sim.fmu_plant import steady_state  # fmus.engine.steady_state's numbers, on the C plant where built
 
     params = EngineParams()
     box = reference.box

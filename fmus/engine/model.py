@@ -415,25 +415,12 @@ class SteadyStateTally:
         return f"SteadyStateTally(evaluated={self.evaluated}, not_converged={self.not_converged})"
 
 
-def steady_state(
-    fuel_mg: float,
-    soi_deg_atdc: float,
-    vgt_pct_open: float,
-    speed_rpm: float,
-    params: EngineParams | None = None,
-    *,
-    max_cycles: int = 600,
-    tol_rel: float = 1e-7,
-) -> SteadyState:
-    """Noise-free settled outputs at constant inputs.
-
-    The dynamic model is stepped at constant inputs from a load-based initial
-    guess until the air-path state changes by less than ``tol_rel`` (relative)
-    per cycle; the NOx sensor output is then the settled engine-out NOx.
-    If that does not happen within ``max_cycles`` engine cycles the outputs of
-    the last cycle are returned with ``converged`` False (see
-    :class:`SteadyState`) and a :class:`SteadyStateNotConverged` warning.
-    """
+def steady_state_start(
+    fuel_mg: float, soi_deg_atdc: float, vgt_pct_open: float, speed_rpm: float, params: EngineParams | None = None
+) -> tuple[EngineParams, InitialConditions, float]:
+    """What :func:`steady_state` starts from: the parameters, the load-based initial guess and the first
+    phase's step [s] (checked inputs; also the start of the C plant's steady state,
+    ``cosim.sim.fmu_plant.steady_state``)."""
     params = params if params is not None else EngineParams()
     vals = [
         _check_finite(k, v)
@@ -458,12 +445,51 @@ def steady_state(
         soi_deg_atdc=min(max(float(soi_deg_atdc), -30.0), 20.0),
         speed_rpm=n,
     )
+    return params, guess, 6.0 * 120.0 / n
+
+
+def steady_state_result(
+    params: EngineParams, out: dict[str, float], converged: bool, cycles: int, change: float
+) -> SteadyState:
+    """:func:`steady_state`'s result from the last cycle's outputs (the NOx sensor then reads the
+    settled engine-out NOx), warning where the state did not settle."""
+    out["nox_true_ppm"] = out["nox_engine_ppm"]
+    out["nox_ppm"] = _nox_reading(params, out["nox_engine_ppm"])
+    if not converged:
+        warnings.warn(
+            "fmus.engine.steady_state: the state did not settle within max_cycles; the "
+            "result is the last cycle's, flagged converged=False",
+            SteadyStateNotConverged,
+            stacklevel=3,
+        )
+    return SteadyState(out, converged, cycles, change)
+
+
+def steady_state(
+    fuel_mg: float,
+    soi_deg_atdc: float,
+    vgt_pct_open: float,
+    speed_rpm: float,
+    params: EngineParams | None = None,
+    *,
+    max_cycles: int = 600,
+    tol_rel: float = 1e-7,
+) -> SteadyState:
+    """Noise-free settled outputs at constant inputs.
+
+    The dynamic model is stepped at constant inputs from a load-based initial
+    guess until the air-path state changes by less than ``tol_rel`` (relative)
+    per cycle; the NOx sensor output is then the settled engine-out NOx.
+    If that does not happen within ``max_cycles`` engine cycles the outputs of
+    the last cycle are returned with ``converged`` False (see
+    :class:`SteadyState`) and a :class:`SteadyStateNotConverged` warning.
+    """
+    params, guess, dt_long = steady_state_start(fuel_mg, soi_deg_atdc, vgt_pct_open, speed_rpm, params)
     m = EngineModel(replace(params, init=guess))
     out = m.outputs()
     # phase 1: long steps (the fixed point does not depend on the step size; the
     # combustion sees the charge of the start of each step, which only slows
     # convergence), phase 2: engine cycles until the state has settled.
-    dt_long = 6.0 * 120.0 / n
     x_old = m._x
     for _ in range(60):
         m.step(fuel_mg, soi_deg_atdc, vgt_pct_open, speed_rpm, dt_s=dt_long)
@@ -482,13 +508,4 @@ def steady_state(
             converged = True
             break
         x_old = x
-    out["nox_true_ppm"] = out["nox_engine_ppm"]
-    out["nox_ppm"] = _nox_reading(params, out["nox_engine_ppm"])
-    if not converged:
-        warnings.warn(
-            "fmus.engine.steady_state: the state did not settle within max_cycles; the "
-            "result is the last cycle's, flagged converged=False",
-            SteadyStateNotConverged,
-            stacklevel=2,
-        )
-    return SteadyState(out, converged, cycles, change)
+    return steady_state_result(params, out, converged, cycles, change)

@@ -669,6 +669,58 @@ static int step(void *data, double *vals, double t, double h, const FmuInstance 
     return 0;
 }
 
+/* fmus.engine.steady_state's loop, the same operations in the same order, for in-process callers
+ * (cosim/sim/fmu_plant.py; not an FMI function). vals: every variable by value reference, the
+ * parameters read as init reads them (checked by the caller); x0: the initial guess's p_im [Pa],
+ * p_em [Pa], omega [rad/s] and VGT position (0..1); u_in: the constant inputs, saturated as step
+ * saturates them; dt_long: the first phase's step [s]. out: the last cycle's outputs (in
+ * fmus.engine.PLANT_OUTPUTS order); info: converged (0/1), cycles of the second phase, the last
+ * relative change. Returns 0, or 1 where a step gave a non-finite output (out is then undefined). */
+FMI2_EXPORT int impc_engine_steady_state(double *vals, const double x0[4], const double u_in[4], double dt_long,
+                                         int max_cycles, double tol_rel, double out[N_OUT], double info[3]) {
+    Engine e;
+    double var[VAR_N], u[4], xo[3];
+    for (int k = 0; k < VAR_N; k++) var[k] = vals[VAR_VR[k]];
+    reset_core(&e, vals[VR_p_amb_kPa], vals[VR_T_amb_K], var, 0, 0, vals);
+    for (int k = 0; k < 4; k++) e.x[k] = x0[k];
+    e.x[4] = x0[3];
+    e.nox_lag = 0.0;
+    for (int k = 0; k < MAX_DELAY; k++) e.nox_delay[k] = 0.0;
+    for (int k = 0; k < 4; k++) u[k] = u_in[k] < IN_LO[k] ? IN_LO[k] : u_in[k] > IN_HI[k] ? IN_HI[k] : u_in[k];
+    /* phase 1: long steps until the state changes by less than 1e-3 (relative) a step */
+    for (int k = 0; k < 3; k++) xo[k] = e.x[k];
+    for (int i = 0; i < 60; i++) {
+        if (evaluate(&e, u[0], u[1], u[2], u[3], dt_long, 1, out)) return 1;
+        int settled = 1;
+        for (int k = 0; k < 3; k++) settled &= fabs(e.x[k] - xo[k]) < 1e-3 * fabs(e.x[k]);
+        if (settled) break;
+        for (int k = 0; k < 3; k++) xo[k] = e.x[k];
+    }
+    /* phase 2: engine cycles until it changes by less than tol_rel */
+    for (int k = 0; k < 3; k++) xo[k] = e.x[k];
+    int converged = 0, cycles = 0;
+    double change = INFINITY;
+    while (cycles < max_cycles) {
+        if (evaluate(&e, u[0], u[1], u[2], u[3], -1.0, 1, out)) return 1;
+        cycles += 1;
+        int settled = 1;
+        for (int k = 0; k < 3; k++) {
+            const double c = e.x[k] != 0.0 ? fabs(e.x[k] - xo[k]) / fabs(e.x[k]) : INFINITY;
+            if (k == 0 || c > change) change = c; /* Python's max: the first, then any larger */
+            settled &= fabs(e.x[k] - xo[k]) < tol_rel * fabs(e.x[k]);
+        }
+        if (settled) {
+            converged = 1;
+            break;
+        }
+        for (int k = 0; k < 3; k++) xo[k] = e.x[k];
+    }
+    info[0] = converged;
+    info[1] = cycles;
+    info[2] = change;
+    return 0;
+}
+
 static int check(const void *data) {
     const Engine *e = data;
     for (int k = 0; k < 5; k++)
