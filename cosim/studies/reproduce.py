@@ -61,6 +61,13 @@ DEFAULT_OUT = Path("results") / "reproduce"  #: relative to the working director
 PRODUCTION_CSV = "cosim/data/engine_nox_production.csv"  #: the benchmark calibration's data (in its stage key)
 
 
+#: what of a folder in a stage's ``code`` is in its key: the Python and the C (the native FMUs, the C plant the
+#: in-process loops and steady states run on: ``cosim.sim.fmu_plant``)
+SOURCE_SUFFIXES = (".py", ".c", ".h")
+#: the C plant of the in-process loops and steady states, and what builds it
+C_PLANT = ("cosim/sim/fmu_plant.py", "fmu_common/native", "cosim/fmubuild")
+
+
 @dataclass(frozen=True)
 class Stage:
     """One cached step of the pipeline."""
@@ -75,7 +82,7 @@ def _files(paths: tuple[str, ...]) -> list[Path]:
     out: list[Path] = []
     for p in paths:
         q = REPO / p
-        out.extend(sorted(q.rglob("*.py")) if q.is_dir() else [q])
+        out.extend(sorted(f for f in q.rglob("*") if f.suffix in SOURCE_SUFFIXES) if q.is_dir() else [q])
     return out
 
 
@@ -236,16 +243,16 @@ def _relink(md: str, stage: str) -> str:
 
 STAGES: tuple[Stage, ...] = (
     Stage("benchmark", ("fmus/engine", "controllers_fmu/benchmark", "cosim/studies/benchmark_calibration.py",
-                        "cosim/fmubuild/build.py", PRODUCTION_CSV), (), _benchmark),
+                        *C_PLANT, PRODUCTION_CSV), (), _benchmark),
     Stage("identify", ("fmus", "controllers_fmu/lpv", "cosim/studies/identify.py", "cosim/studies/excitation.py",
                        "cosim/sim/master.py", "cosim/fmubuild/build.py"), (), _identify),
     Stage("identify_full", ("fmus", "controllers_fmu/lpv", "cosim/studies/identify.py", "cosim/studies/excitation.py",
                             "cosim/sim/master.py", "cosim/fmubuild/build.py", "cosim/sim/signals_gen.py"),
           ("identify",), _identify_full),
     Stage("imitation", ("fmus/engine", "controllers_fmu/mpc", "controllers_fmu/lpv", "controllers_fmu/imitation",
-                        "cosim/imitation"), ("identify",), _imitation),
+                        "cosim/imitation", *C_PLANT), ("identify",), _imitation),
     Stage("imitation_full", ("fmus/engine", "controllers_fmu/mpc", "controllers_fmu/lpv", "controllers_fmu/imitation",
-                             "cosim/imitation"), ("identify_full",), _imitation_full),
+                             "cosim/imitation", *C_PLANT), ("identify_full",), _imitation_full),
     Stage("evaluate", ("fmus", "controllers_fmu", "fmu_common", "cosim/studies/experiments.py", "cosim/sim/master.py",
                        "cosim/sim/metrics.py", "cosim/sim/plots.py", "cosim/sim/scenario.py",
                        "cosim/sim/signals_gen.py"),
@@ -257,11 +264,11 @@ STAGES: tuple[Stage, ...] = (
                        "cosim/studies/benchmark_calibration.py", "cosim/studies/plant_calibration.py",
                        "cosim/imitation",
                        "cosim/studies/experiments.py", "cosim/sim/master.py", "cosim/sim/metrics.py",
-                       "cosim/sim/plots.py", "cosim/common/paper.py", PRODUCTION_CSV),
+                       "cosim/sim/plots.py", "cosim/common/paper.py", *C_PLANT, PRODUCTION_CSV),
           ("identify", "imitation"), _tradeoff),
     Stage("population", ("fmus", "controllers_fmu", "fmu_common", "cosim/studies/population.py",
                          "cosim/studies/experiments.py", "cosim/sim", "cosim/imitation",
-                         "cosim/data/engine_population.json"), ("evaluate", "identify"), _population),
+                         "cosim/data/engine_population.json", *C_PLANT), ("evaluate", "identify"), _population),
     Stage("report", ("cosim/studies/reproduce.py",), ("benchmark", "identify", "identify_full", "imitation",
                                                        "imitation_full", "evaluate", "speed_sweep", "tradeoff",
                                                        "population"),

@@ -3,7 +3,9 @@
 The results table of ``python -m cosim compare`` rests on one weight choice. Here
 each family is swept along its own NOx-fuel trade-off and run on the unseen
 reference of the comparison (seed 20221, 1200 cycles) at 1500 and 1200 rpm,
-through the executor (local processes by default, ``--executor dask``):
+through the executor (local processes by default, ``--executor dask``), on
+EnginePlantNative.fmu where a C compiler builds it (else EnginePlant.fmu: the
+same numbers bit for bit, noise off):
 
 - **LMPC and LPV-MPC** (LinearMPC.fmu, LpvMPC.fmu): the NOx weight ``w_nox`` is
   swept as a factor of its default (0.0004 1/ppm^2; factors 0 to 1, 12 points by
@@ -267,7 +269,7 @@ def run_tradeoff(cfg: TradeoffConfig, out: Path, artifacts: Path | None = None, 
     out.mkdir(parents=True, exist_ok=True)
     art = Path(artifacts) if artifacts else REPO / "controllers_fmu" / "artifacts"
     dest = Path(fmu_dir) if fmu_dir else (out / "fmus" if artifacts else DEFAULT_DEST)
-    names = ["EnginePlant", *MPC_FAMILIES.values()]
+    names = ["EnginePlant", "EnginePlantNative", *MPC_FAMILIES.values()]
     has_net = (art / "imitation_lstm.safetensors").exists() and cfg.imitation != "none"
     fmus = {k: str(v) for k, v in ensure_built(names + (["ImitationMPC"] if has_net else []), dest,
                                                  artifact_dir=artifacts).items()}
@@ -294,8 +296,10 @@ def run_tradeoff(cfg: TradeoffConfig, out: Path, artifacts: Path | None = None, 
             which = "the artifact folder's network" if artifacts else "the shipped network"
             points.append(Point(IMITATION, f"{IMITATION}, w_nox x1 ({which})", fmus["ImitationMPC"],
                                 w_nox_factor=1.0))
-    jobs = [(s, p, compare_scenario(p.label, p.fmu, Case.constant(s), cfg.n_cycles, cfg.seed, fmus["EnginePlant"],
-                                    p.parameters))
+    # the plant: the C twin where it is built (noise off, the same numbers bit for bit:
+    # tests/test_native_twins.py), at a twentieth of the Python FMU's cost per cycle
+    plant = fmus.get("EnginePlantNative", fmus["EnginePlant"])
+    jobs = [(s, p, compare_scenario(p.label, p.fmu, Case.constant(s), cfg.n_cycles, cfg.seed, plant, p.parameters))
             for s in cfg.speeds_rpm for p in points]
     t0 = time.perf_counter()
     with make_executor(executor, address, max_workers=min(len(jobs), os.cpu_count() or 1)) as ex:
