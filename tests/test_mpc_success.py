@@ -5,10 +5,19 @@ Reference: the exact NLP (:class:`controllers_fmu.mpc.exact.ExactLpvMpc`, IPOPT)
 (the 8 corners of the input box, the previous move, the fast controller's own move and random
 interior points), every IPOPT answer scored with the true cost (:func:`.problem.ocp_cost`).
 
-* A *premature stop* is a status-0 move that IPOPT, started at that very move, still improves by
-  more than ``PREMATURE_REL`` (relative): the move was not a local optimum. There must be none.
-* A status-0 move more than ``GLOBAL_REL`` above the best of all starts, but not improvable from
-  itself, is another local minimum: counted and printed (the documentation lists the probe's).
+* A *premature stop* is a status-0 move that IPOPT, started at that very move and kept within
+  ``NEAR`` of it (a fraction of each input's range, within the box), still improves by more than
+  ``PREMATURE_REL`` (relative): the move was not a local optimum. There must be none.
+* A status-0 move more than ``GLOBAL_REL`` above the best of all starts (IPOPT from the move
+  itself over the whole box among them), but not improvable near itself, is another local minimum:
+  counted and printed (the documentation lists the probe's).
+
+Why near the move: IPOPT's barrier moves a start on a vertex well inside the box in its first
+iterations, and there it can cross a ridge into another basin. On the probe's one former
+"premature stop" this happened: the move (80, 11, 100) has all three gradient components pointing
+out of the box (a first-order optimum), the true cost rises from it along the line to IPOPT's
+answer (by 1 % at a fifth of the way) before it falls 22 % below it, and IPOPT kept near the
+move returns the move (``test_a_vertex_minimum_is_not_a_premature_stop``).
 """
 
 from __future__ import annotations
@@ -34,6 +43,8 @@ MODEL = Path(__file__).resolve().parents[1] / "controllers_fmu" / "artifacts" / 
 PREMATURE_REL = 1e-6
 #: a status-0 move above the best of all starts by more than this (relative) is another local minimum
 GLOBAL_REL = 1e-4
+#: how near the move the premature-stop check keeps IPOPT: this fraction of each input's range
+NEAR = 0.02
 
 #: Four reproducible points (x0 torque N*m, p_man kPa, NOx ppm; u(k-1) FQ mg, SOI CAD aTDC, VGT %;
 #: torque reference N*m; disturbance estimate d), the optimum move and J* of the true cost (multi-start
@@ -78,11 +89,14 @@ def set_nox_limit(exact: ExactLpvMpc, nox_max_ppm: float) -> None:
     exact._ubg = np.tile([nox_max_ppm, np.inf], exact.cfg.horizon)
 
 
-def reference(exact: ExactLpvMpc, x, ref, u_prev, d, starts) -> tuple[float, np.ndarray]:
-    """(best true cost, its move) of IPOPT from every start."""
+def reference(exact: ExactLpvMpc, x, ref, u_prev, d, starts, near: bool = False) -> tuple[float, np.ndarray]:
+    """(best true cost, its move) of IPOPT from every start (``near``: kept within ``NEAR`` of it)."""
     best = (math.inf, np.full(3, np.nan))
+    lo, hi = np.array(exact.cfg.u_min), np.array(exact.cfg.u_max)
     for s in starts:
-        u, _s, _c, status, _t = exact.solve(x, ref, u_prev, d, np.asarray(s, dtype=float))
+        s = np.asarray(s, dtype=float)
+        box = (np.maximum(lo, s - NEAR * (hi - lo)), np.minimum(hi, s + NEAR * (hi - lo))) if near else None
+        u, _s, _c, status, _t = exact.solve(x, ref, u_prev, d, s, u_box=box)
         if status == 0:
             j = ocp_cost(exact.cfg, exact.evaluator, x, u, u_prev, ref, d)[0]
             if j < best[0]:
@@ -168,14 +182,14 @@ def probe(model, exact, n: int, seed: int) -> dict[str, list]:
         st = int(cmd.diagnostics["solver_status"])
         j = ocp_cost(cfg, exact.evaluator, x, cmd.u, up, ref, d)[0]
         assert math.isclose(cmd.diagnostics["cost"], j, rel_tol=1e-9, abs_tol=1e-9)
-        j_loc, _ = reference(exact, x, ref, up, d, [tuple(cmd.u)])
-        starts = [*corners(cfg), tuple(up), *(tuple(rng.uniform(lo, hi)) for _ in range(4))]
+        j_near, _ = reference(exact, x, ref, up, d, [tuple(cmd.u)], near=True)
+        starts = [*corners(cfg), tuple(up), tuple(cmd.u), *(tuple(rng.uniform(lo, hi)) for _ in range(4))]
         j_best, u_best = reference(exact, x, ref, up, d, starts)
-        j_best = min(j_best, j_loc)
+        j_best = min(j_best, j_near)
         row = (x.tolist(), up.tolist(), ref, d.tolist(), nox_max, cmd.u.tolist(), j, j_best, st)
         if st != STATUS_OK:
             found["capped"].append(row)
-        elif j - j_loc > PREMATURE_REL * max(1.0, abs(j_loc)):
+        elif j - j_near > PREMATURE_REL * max(1.0, abs(j_near)):
             found["premature"].append(row)
         elif j - j_best > GLOBAL_REL * max(1.0, abs(j_best)):
             found["other_minimum"].append(row)
@@ -192,6 +206,44 @@ def _report(found: dict[str, list]) -> None:
                   round(r[2], 3), "d", np.round(r[3], 3).tolist(), "nox_max", round(r[4], 1), "u",
                   np.round(r[5], 4).tolist(), f"J {r[6]:.6g} best {r[7]:.6g} rel {(r[6] - r[7]) / r[7]:.2e} "
                   f"status {r[8]}")
+
+
+#: the probe's (800 problems, seed 2024) one former "premature stop": x0, u(k-1), reference, d, NOx limit
+VERTEX = ((125.04396829, 227.83969089, 122.65812441), (37.36735624, 7.34330266, 76.56956872), 72.57610782922465,
+          (-87.13401246, 0.0, -31.68982706), 629.592533371059)
+
+
+def test_a_vertex_minimum_is_not_a_premature_stop(model, exact):
+    """At VERTEX the controller stops (status 0) on the box's vertex (80, 11, 100). Every component of
+    the true cost's gradient there points out of the box, the cost rises from the vertex along the line
+    to the move IPOPT reaches from it over the whole box (22 % lower), and IPOPT kept near the vertex
+    returns it: a local minimum (another one), not a premature stop. And the check near a move does find
+    a move that is not a local optimum (the optimum of point A moved by 1 % of the FQ range)."""
+    x, up, ref, d, nox_max = (np.array(v, dtype=float) if isinstance(v, tuple) else v for v in VERTEX)
+    cfg = dataclasses.replace(MpcConfig(), nox_max_ppm=nox_max)
+    set_nox_limit(exact, nox_max)
+    cmd = fresh_step(model, cfg, x, up, ref, d)
+    assert cmd.diagnostics["solver_status"] == STATUS_OK and np.allclose(cmd.u, cfg.u_max)
+
+    def cost(u):
+        return ocp_cost(cfg, exact.evaluator, x, np.asarray(u, dtype=float), up, ref, d)[0]
+
+    j = cost(cmd.u)
+    for k in range(3):  # one-sided differences into the box: the cost rises
+        e = np.zeros(3)
+        e[k] = 1e-4 * (cfg.u_max[k] - cfg.u_min[k])
+        assert cost(cmd.u - e) > j
+    j_far, u_far = reference(exact, x, ref, up, d, [tuple(cmd.u)])
+    assert j_far < 0.8 * j
+    assert max(cost(cmd.u + a * (u_far - cmd.u)) for a in (0.05, 0.1, 0.2)) > 1.005 * j
+    j_near, _ = reference(exact, x, ref, up, d, [tuple(cmd.u)], near=True)
+    assert j - j_near <= PREMATURE_REL * j
+    xa, upa, refa, da, u_opt, _j = POINTS["A"]
+    set_nox_limit(exact, MpcConfig().nox_max_ppm)
+    moved = np.array(u_opt) - np.array([0.01 * (cfg.u_max[0] - cfg.u_min[0]), 0.0, 0.0])
+    j_moved = ocp_cost(MpcConfig(), exact.evaluator, np.array(xa), moved, np.array(upa), refa, np.array(da))[0]
+    j_back, _ = reference(exact, np.array(xa), refa, np.array(upa), np.array(da), [tuple(moved)], near=True)
+    assert j_moved - j_back > 1e3 * PREMATURE_REL * j_back
 
 
 def test_random_probe_small(model, exact):

@@ -108,17 +108,20 @@ class ExactLpvMpc(LpvMpc):
         self._ubx = np.r_[self._umax, np.inf]
 
     def solve(
-        self, x0: np.ndarray, torque_ref: float, u_prev: np.ndarray, d: np.ndarray, u_guess: np.ndarray | None = None
+        self, x0: np.ndarray, torque_ref: float, u_prev: np.ndarray, d: np.ndarray, u_guess: np.ndarray | None = None,
+        u_box: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> tuple[np.ndarray, float, float, int, float]:
-        """Solve the NLP once. Returns (u, slack_ppm, cost, status, wall time [ms])."""
+        """Solve the NLP once (``u_box``: bounds on the move within the input box, default the box itself).
+        Returns (u, slack_ppm, cost, status, wall time [ms])."""
         ug = np.asarray(u_prev if u_guess is None else u_guess, dtype=float)
+        lbx, ubx = (self._lbx, self._ubx) if u_box is None else (np.r_[u_box[0], 0.0], np.r_[u_box[1], np.inf])
         t0 = time.perf_counter_ns()
         try:
             sol = self._solver(
                 x0=np.r_[ug, 0.0],
                 p=np.r_[x0, torque_ref, u_prev, d],
-                lbx=self._lbx,
-                ubx=self._ubx,
+                lbx=lbx,
+                ubx=ubx,
                 lbg=self._lbg,
                 ubg=self._ubg,
             )
