@@ -74,6 +74,25 @@ def test_reproduce_quick_runs_all_stages_then_caches(tmp_path, capsys):
     assert reproduce.main(["--quick", "--out", str(out), "--jobs", "2", "--force", "--only", *three]) == 0
     third = capsys.readouterr().out
     assert third.index("[identify] done") < third.index("[identify_full] running"), third
+    # the ready stage with the longest path to the end first: identify (then the full-range chain) before
+    # the benchmark, which the table lists first
+    assert third.index("[identify] running") < third.index("[benchmark] running"), third
     assert "[benchmark] done" in third and "[identify_full] done" in third, third
     assert {s: json.loads((out / s / "stage.json").read_text())["key"] for s in keys} == keys
     assert (out / "identify_full" / "log.txt").read_text() in third
+
+
+def test_the_critical_path_adds_each_stage_to_the_longest_chain_after_it(monkeypatch):
+    from cosim.studies import reproduce
+    from cosim.studies.reproduce import Stage
+
+    def run(d, art, quick):
+        return None
+
+    chain = [Stage("a", (), (), run), Stage("b", (), ("a",), run), Stage("c", (), ("a",), run),
+             Stage("d", (), ("b", "c"), run)]
+    first = reproduce.critical_path_s(reproduce.STAGES)
+    assert set(first) == {st.name for st in reproduce.STAGES}
+    assert first["population"] > first["speed_sweep"] and first["imitation_full"] > first["tradeoff"]
+    monkeypatch.setattr(reproduce, "COST_HINT_S", {"a": 1.0, "b": 10.0, "c": 3.0, "d": 2.0})
+    assert reproduce.critical_path_s(chain) == {"a": 13.0, "b": 12.0, "c": 5.0, "d": 2.0}

@@ -36,8 +36,9 @@ stages it uses. A second run redoes only the stages whose key changed;
 The shipped default artifacts in ``controllers_fmu/artifacts`` are not touched.
 
 ``--jobs N`` runs up to N stages at once, each in a process of its own (``--stage NAME``), a stage
-as soon as the stages it needs are done (on two cores: the two imitation trainings side by side,
-the trade-off beside the full-range training and the evaluation); each stage's output goes to its
+as soon as the stages it needs are done, of the ready ones the one with the longest estimated path
+to the end first (:func:`critical_path_s`; on two cores: the two imitation trainings side by side,
+the trade-off beside the full-range training and the evaluation, then the population); each stage's output goes to its
 folder's ``log.txt`` and is printed when it ends; each stage runs the same command as one at a time.
 """
 
@@ -291,6 +292,28 @@ def _run_stage(st: Stage, key: str, out: Path, quick: bool) -> float | None:
     return seconds
 
 
+#: each stage's wall time [s] in a ``--force --jobs 2`` run on a 2-core machine: the scheduler's estimate
+COST_HINT_S = {"benchmark": 4, "identify": 10, "identify_full": 27, "imitation": 84, "imitation_full": 104,
+               "evaluate": 36, "speed_sweep": 60, "tradeoff": 150, "population": 167, "report": 1}
+
+
+def critical_path_s(stages: tuple[Stage, ...] | list[Stage]) -> dict[str, float]:
+    """Each stage's estimated time to the end of the run: its own (``COST_HINT_S``) plus the longest
+    chain of the stages that need it. ``--jobs`` starts the ready stage with the longest first (the
+    population, say, before the speed sweep: measured, 60 s less than in the table's order)."""
+    out: dict[str, float] = {}
+
+    def path(name: str) -> float:
+        if name not in out:
+            after = [path(st.name) for st in stages if name in st.needs]
+            out[name] = COST_HINT_S.get(name, 0.0) + max(after, default=0.0)
+        return out[name]
+
+    for st in stages:
+        path(st.name)
+    return out
+
+
 def _run_parallel(todo: list[Stage], out: Path, quick: bool, jobs: int,
                   cpu: dict[str, float]) -> dict[str, float] | None:
     """Run the stages, up to ``jobs`` at once, each in a process of its own (``--stage``) once the
@@ -306,7 +329,8 @@ def _run_parallel(todo: list[Stage], out: Path, quick: bool, jobs: int,
         return r.ru_utime + r.ru_stime
 
     names = {st.name for st in todo}
-    pending, running, done = list(todo), {}, set()
+    first = critical_path_s(STAGES)
+    pending, running, done = sorted(todo, key=lambda st: -first[st.name]), {}, set()
     timings: dict[str, float] = {}
     failed = False
     while pending or running:
