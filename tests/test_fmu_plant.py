@@ -70,6 +70,12 @@ def test_make_plant_takes_the_c_plant_without_noise_and_the_python_core_otherwis
         assert isinstance(make_plant(0, True), EngineModel)  # the C plant's noise is its own generator's
         with pytest.raises(ValueError):
             make_plant(0, False, {"friction_factor": -1.0})  # checked by the core's parameters, as before
+        import fmpy
+
+        with monkeypatch.context() as m:  # a platform the FMU has no binary for (macOS: built from sources)
+            m.setattr(fmpy, "platform", "darwin64")
+            native_plant_fmu.cache_clear()
+            assert native_plant_fmu() is None and isinstance(make_plant(0), EngineModel)
         monkeypatch.setenv("IMPC_PYTHON_PLANT", "1")
         native_plant_fmu.cache_clear()
         assert isinstance(make_plant(0), EngineModel)

@@ -42,13 +42,22 @@ def _unpacked(fmu: str, stamp: float) -> tuple[str, Any]:
 
 @functools.cache
 def native_plant_fmu() -> Path | None:
-    """EnginePlantNative.fmu in the project's build folder, built when missing (None: no C compiler,
-    or ``IMPC_PYTHON_PLANT`` is set)."""
+    """EnginePlantNative.fmu in the project's build folder, built when missing (None: no C compiler, no
+    binary of this platform in it, or ``IMPC_PYTHON_PLANT`` set)."""
+    import zipfile
+
+    import fmpy
+
     if os.environ.get(PYTHON_PLANT_ENV):
         return None
     from ..fmubuild.build import build_any
 
-    return build_any(NATIVE_PLANT)
+    fmu = build_any(NATIVE_PLANT)
+    if fmu is None:
+        return None
+    with zipfile.ZipFile(fmu) as z:
+        has = f"binaries/{fmpy.platform}/{NATIVE_PLANT}{fmpy.sharedLibraryExtension}" in z.namelist()
+    return fmu if has else None
 
 
 class FmuPlant:
