@@ -1,4 +1,6 @@
-"""Per-cycle cost of ``EngineModel.step`` (pure-Python plant core): prints median and p99.
+"""Per-cycle cost of ``EngineModel.step`` (pure-Python plant core): prints median and p99; beside it the C
+plant the pipeline's loops run on (``cosim.sim.fmu_plant``: EnginePlantNative.fmu in this process, and its
+steady state) over the same inputs, with their ratio and whether every output was the same.
 
 Usage: ``python benchmarks/bench_plant_core.py [--cycles N] [--noise] [--profile] [--check]``.
 Inputs follow a random-walk excitation over the paper's box (FQ 10-80 mg,
@@ -43,9 +45,11 @@ def inputs(n: int, seed: int = 0) -> np.ndarray:
     return u
 
 
-def bench(cycles: int, noise: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Wall and thread-CPU seconds per ``step`` call (after a 200-cycle warm-up)."""
-    m = EngineModel(noise=NoiseParams(enabled=noise), seed=0)
+def bench(cycles: int, noise: bool, plant: object = None,
+          outputs: list | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Wall and thread-CPU seconds per ``step`` call (after a 200-cycle warm-up) of ``plant`` (default the
+    Python core); each step's outputs appended to ``outputs`` when given."""
+    m = plant if plant is not None else EngineModel(noise=NoiseParams(enabled=noise), seed=0)
     u = inputs(cycles + 200).tolist()
     for f, s, v in u[:200]:
         m.step(f, s, v, 1500.0)
@@ -56,10 +60,22 @@ def bench(cycles: int, noise: bool) -> tuple[np.ndarray, np.ndarray]:
     for k, (f, s, v) in enumerate(u[200:]):
         c0 = tc()
         t0 = pc()
-        m.step(f, s, v, 1500.0)
+        y = m.step(f, s, v, 1500.0)
         t[k] = pc() - t0
         c[k] = tc() - c0
+        if outputs is not None:
+            outputs.append(y)
     return t, c
+
+
+POINTS = [(f, s) for f in (10.0, 30.0, 50.0, 70.0) for s in (-2.0, 4.0, 11.0)]  #: steady states at 85 % VGT
+
+
+def steady_states(fn: object) -> tuple[float, list]:
+    """Mean seconds per steady state of ``fn`` over :data:`POINTS`, and the results."""
+    t0 = time.perf_counter()
+    res = [fn(f, s, 85.0, 1500.0) for f, s in POINTS]
+    return (time.perf_counter() - t0) / len(POINTS), res
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -87,15 +103,29 @@ def main(argv: list[str] | None = None) -> int:
         "(insensitive to other processes on the machine)"
     )
     print(f"  load average at end: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
-    t0 = time.perf_counter()
-    k = 0
-    for f in (10.0, 30.0, 50.0, 70.0):
-        for s in (-2.0, 4.0, 11.0):
-            steady_state(f, s, 85.0, 1500.0)
-            k += 1
-    print(
-        f"steady_state: {(time.perf_counter() - t0) / k * 1e3:.1f} ms per operating point (mean of {k})"
-    )
+    t_ss, ss = steady_states(steady_state)
+    print(f"steady_state: {t_ss * 1e3:.1f} ms per operating point (mean of {len(POINTS)})")
+    from cosim.sim.fmu_plant import FmuPlant, native_plant_fmu
+    from cosim.sim.fmu_plant import steady_state as c_steady_state
+
+    fmu = native_plant_fmu()
+    if fmu is None or a.noise:
+        print("C plant: not run (no C compiler, no binary of this platform, or --noise: its noise is its own)")
+    else:
+        py_out: list = []
+        c_out: list = []
+        bench(a.cycles, False, outputs=py_out)
+        tn, cn = bench(a.cycles, False, FmuPlant(fmu), c_out)
+        tn, cn = tn * 1e3, cn * 1e3
+        print(f"C plant in this process (cosim.sim.fmu_plant.FmuPlant.step, EnginePlantNative.fmu, {a.cycles} cycles):")
+        print(f"  wall: median {np.median(tn) * 1e3:.1f} us   p99 {np.percentile(tn, 99) * 1e3:.1f} us   thread CPU "
+              f"median {np.median(cn) * 1e3:.1f} us; x{np.median(t) / np.median(tn):.0f} faster than the Python "
+              f"core's median; every output of every step the same: {'yes' if py_out == c_out else 'NO'}")
+        c_steady_state(*POINTS[0], 85.0, 1500.0)  # loads the binary's steady-state function once
+        tc_ss, css = steady_states(c_steady_state)
+        same = all(dict(a_) == dict(b_) and a_.cycles == b_.cycles for a_, b_ in zip(ss, css, strict=True))
+        print(f"C steady state (cosim.sim.fmu_plant.steady_state): {tc_ss * 1e3:.2f} ms per operating point, "
+              f"x{t_ss / tc_ss:.0f} faster; the same results: {'yes' if same else 'NO'}")
     return verdict([Target("EngineModel.step wall median", float(np.median(t)), TARGET_MS, "ms",
                            basis=f"{a.cycles} cycles")], a)
 
