@@ -43,6 +43,8 @@ def test_a_refused_step_raises_and_changes_nothing(plant_fmu):
     assert c.step(40.0, -3.0, 60.0, 1500.0) == py.step(40.0, -3.0, 60.0, 1500.0)
     with pytest.raises(ValueError, match="no parameter"):
         FmuPlant(plant_fmu, {"friction_factr": 1.0})
+    with pytest.raises(ValueError, match="p_amb_kPa"):
+        FmuPlant(plant_fmu, {"p_amb_kPa": 5.0})
 
 
 def test_the_lpv_mpc_closed_loop_on_an_engine_is_the_same_run(plant_fmu):

@@ -64,8 +64,9 @@ class FmuPlant:
     """One instance of a plant FMU with the Python core's ``step``/``outputs``.
 
     ``parameters``: FMU parameter values by name (a population file's ``parameters``, ``noise_on``,
-    ``seed``). A step the FMU refuses (a non-finite input, speed or step size not > 0) raises
-    ``ValueError`` as the core does, the FMU's state untouched (fmi2Discard restores it).
+    ``seed``), checked as the core checks them (``ValueError`` naming the bound). A step the FMU
+    refuses (a non-finite input, speed or step size not > 0) raises ``ValueError`` as the core does,
+    the FMU's state untouched (fmi2Discard restores it).
     """
 
     def __init__(self, fmu: Path, parameters: dict[str, float] | None = None) -> None:
@@ -75,6 +76,9 @@ class FmuPlant:
         bad = sorted(set(parameters or {}) - known)
         if bad:
             raise ValueError(f"{Path(fmu).name} has no parameter {bad}; its parameters: {sorted(known)}")
+        from .engines import engine_params
+
+        engine_params({k: v for k, v in (parameters or {}).items() if k not in ("noise_on", "seed")})  # the reason
         self.parameters = dict(parameters or {})
         self._outputs = [v.name for v in md.modelVariables if v.causality == "output"]
         self._fmu = FMU2Slave(guid=md.guid, unzipDirectory=where,
