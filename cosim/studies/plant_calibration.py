@@ -32,10 +32,11 @@ from pathlib import Path
 
 import numpy as np
 
-from fmus.engine import EngineModel, EngineParams, SteadyStateTally, steady_state
+from fmus.engine import EngineModel, EngineParams, SteadyStateTally
 
 from ..common.markdown import markdown_table
 from ..common.provenance import git_commit, provenance_command
+from ..sim.fmu_plant import steady_state  # fmus.engine.steady_state's numbers, on the C plant where built
 
 #: every plant steady state this module evaluates (the CLI prints how many did not converge)
 STEADY_STATES = SteadyStateTally()
