@@ -91,7 +91,8 @@ def main(argv: list[str] | None = None) -> int:
         bench(min(a.cycles, 5000), a.noise)  # profile run
         pr.disable()
         pstats.Stats(pr).sort_stats("tottime").print_stats(12)
-    t, c = bench(a.cycles, a.noise)
+    py_out: list = []  # the Python core's outputs, held against the C plant's below
+    t, c = bench(a.cycles, a.noise, outputs=py_out)
     t, c = t * 1e3, c * 1e3
     print(f"EngineModel.step ({a.cycles} cycles, noise={'on' if a.noise else 'off'}, 1500 rpm):")
     print(
@@ -112,9 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     if fmu is None or a.noise:
         print("C plant: not run (no C compiler, no binary of this platform, or --noise: its noise is its own)")
     else:
-        py_out: list = []
         c_out: list = []
-        bench(a.cycles, False, outputs=py_out)
         tn, cn = bench(a.cycles, False, FmuPlant(fmu), c_out)
         tn, cn = tn * 1e3, cn * 1e3
         print(f"C plant in this process (cosim.sim.fmu_plant.FmuPlant.step, EnginePlantNative.fmu, {a.cycles} cycles):")

@@ -105,10 +105,10 @@ def make_plant(seed: int, noise: bool = False, parameters: dict[str, float] | No
     from ..sim.engines import engine_params
     from ..sim.fmu_plant import FmuPlant, native_plant_fmu
 
-    params = engine_params(parameters) if parameters else None  # checks the values as the core does
+    fmu = None if noise else native_plant_fmu()
+    if fmu is not None:
+        return FmuPlant(fmu, parameters)  # checks the values as the core does
+    params = engine_params(parameters) if parameters else None
     if noise:
         return EngineModel(params, noise=NoiseParams(enabled=True), seed=seed)
-    fmu = native_plant_fmu()
-    if fmu is not None:
-        return FmuPlant(fmu, parameters)
     return EngineModel(params, seed=seed)

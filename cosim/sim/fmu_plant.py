@@ -23,10 +23,9 @@ from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 
-from fmu_common.signals import cycle_time_s
+from fmu_common.signals import PLANT_INPUTS, cycle_time_s
 
 NATIVE_PLANT = "EnginePlantNative"
-INPUTS = ("fuel_mg", "soi_deg_atdc", "vgt_pct_open", "speed_rpm")
 #: ``IMPC_PYTHON_PLANT=1``: the in-process loops run the Python core (the same numbers, ten times the cost)
 PYTHON_PLANT_ENV = "IMPC_PYTHON_PLANT"
 
@@ -96,11 +95,10 @@ class FmuPlant:
                 self._fmu.setReal([self._vr[k]], [float(v)])
         self._fmu.exitInitializationMode()
         vr_t = ctypes.c_uint * 4
-        self._in_vr, self._in = vr_t(*(self._vr[k] for k in INPUTS)), (ctypes.c_double * 4)()
+        self._in_vr, self._in = vr_t(*(self._vr[k] for k in PLANT_INPUTS)), (ctypes.c_double * 4)()
         n = len(self._outputs)
         self._out_vr, self._out = (ctypes.c_uint * n)(*(self._vr[k] for k in self._outputs)), (ctypes.c_double * n)()
         self._t = 0.0
-        self.last_warnings: list[str] = []
 
     @staticmethod
     def _free(fmu: FMU2Slave) -> None:
@@ -126,7 +124,7 @@ class FmuPlant:
             f.fmi2DoStep(f.component, self._t, h, 1)
         except FMICallException as exc:
             raise ValueError(f"{NATIVE_PLANT} refused the step (fmi2 status {exc.status}): inputs "
-                             f"{dict(zip(INPUTS, self._in, strict=True))}, step {h!r} s") from exc
+                             f"{dict(zip(PLANT_INPUTS, self._in, strict=True))}, step {h!r} s") from exc
         self._t += h
         return self.outputs()
 
